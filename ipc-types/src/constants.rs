@@ -1,0 +1,58 @@
+//! The robot's constants, each defined once, with its source.
+//!
+//! Everything else in reckon uses these by name. Sources: the iRobot Create 2 Open
+//! Interface specification (2016), libcreate's `CREATE_2` model, and the seed paper
+//! (Tan, Anglea, Wang), with the corrections recorded in `DESIGN.md`.
+
+/// Wheel diameter [mm] (OI spec conversion formula; libcreate `CREATE_2`).
+pub const WHEEL_DIAMETER_MM: f64 = 72.0;
+/// Encoder counts per wheel revolution (OI spec; libcreate `V_3_TICKS_PER_REV`).
+pub const COUNTS_PER_WHEEL_REV: f64 = 508.8;
+/// Distance between the wheels' contact points [mm] (libcreate, pycreate2 `WHEEL_BASE`).
+pub const WHEEL_BASE_MM: f64 = 235.0;
+/// Largest wheel speed the Drive Direct command accepts [mm/s] (OI spec).
+pub const MAX_WHEEL_SPEED_MM_S: i16 = 500;
+/// The wheel speed controller's resolution [mm/s] (OI spec: "steps of about 28.5 mm/s").
+pub const WHEEL_SPEED_STEP_MM_S: f64 = 28.5;
+/// Period of the Create 2 sensor stream [ns] (OI spec: "updates these values every 15 ms").
+pub const STREAM_PERIOD_NS: u64 = 15_000_000;
+/// Default serial rate of the Create 2 [baud] (OI spec).
+pub const OI_BAUD: u32 = 115_200;
+/// The encoder counters are one 16-bit register that wraps.
+pub const ENCODER_MODULUS: u32 = 1 << 16;
+
+/// Millimetres travelled per encoder count: π·72 / 508.8 = 0.444565 mm.
+pub const MM_PER_COUNT: f64 = core::f64::consts::PI * WHEEL_DIAMETER_MM / COUNTS_PER_WHEEL_REV;
+/// Encoder counts per millimetre (the paper's `d`, Eq. 1): 2.2494 counts/mm.
+pub const COUNTS_PER_MM: f64 = COUNTS_PER_WHEEL_REV / (core::f64::consts::PI * WHEEL_DIAMETER_MM);
+/// Counts of (ΔR − ΔL) per radian of robot rotation: d·b = 528.6 counts/rad.
+/// (The paper's Eq. 2 gives 9.226 "counts/rad", which is counts per degree.)
+pub const DIFF_COUNTS_PER_RAD: f64 = COUNTS_PER_MM * WHEEL_BASE_MM;
+
+/// Signed difference of two readings of a wrapping 16-bit counter.
+#[inline]
+pub const fn encoder_delta(current: u16, previous: u16) -> i16 {
+    current.wrapping_sub(previous) as i16
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn derived_constants_match_design_md() {
+        assert!((COUNTS_PER_MM - 2.2494).abs() < 1e-4);
+        assert!((MM_PER_COUNT - 0.444565).abs() < 1e-6);
+        assert!((DIFF_COUNTS_PER_RAD - 528.6).abs() < 0.1);
+        // The paper's Ø is counts per degree of rotation: 3321.6 / 360.
+        let per_degree = DIFF_COUNTS_PER_RAD * core::f64::consts::PI / 180.0;
+        assert!((per_degree - 9.226).abs() < 1e-3);
+    }
+
+    #[test]
+    fn encoder_delta_wraps_both_ways() {
+        assert_eq!(encoder_delta(5, 65530), 11);
+        assert_eq!(encoder_delta(65530, 5), -11);
+        assert_eq!(encoder_delta(100, 100), 0);
+    }
+}

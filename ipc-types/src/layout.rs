@@ -1,0 +1,102 @@
+//! Field tables of the wire types, the layout fingerprint, and the macro that defines both.
+
+/// One field of a `#[repr(C)]` wire type, as the compiler laid it out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Field {
+    /// The field's name, as in the struct and in its ros2msg schema.
+    pub name: &'static str,
+    /// Byte offset inside the struct.
+    pub offset: usize,
+    /// Size in bytes.
+    pub size: usize,
+}
+
+/// A type whose layout is known field by field and described by a ros2msg schema.
+pub trait Layout {
+    /// The fields in declaration order.
+    const FIELDS: &'static [Field];
+    /// The stable iceoryx2 type name (the same as `#[type_name]`).
+    const TYPE_NAME: &'static str;
+    /// The ros2msg schema name, e.g. `reckon_msgs/msg/Pose`.
+    const SCHEMA_NAME: &'static str;
+    /// The ros2msg definition text of this type alone (dependencies are added by
+    /// [`crate::schema::ros2msg_text`]).
+    const SCHEMA_MSG: &'static str;
+}
+
+/// Defines a `#[repr(C)]`, `Copy`, `ZeroCopySend` wire struct and its [`Layout`].
+macro_rules! wire_struct {
+    (
+        $(#[doc = $doc:literal])*
+        #[type_name($type_name:literal)]
+        #[schema($schema_name:literal)]
+        pub struct $name:ident {
+            $( $(#[doc = $field_doc:literal])* pub $field:ident : $ty:ty ),* $(,)?
+        }
+        msg = $msg:literal;
+    ) => {
+        $(#[doc = $doc])*
+        #[repr(C)]
+        #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+        #[type_name($type_name)]
+        pub struct $name {
+            $( $(#[doc = $field_doc])* pub $field: $ty ),*
+        }
+
+        impl $crate::layout::Layout for $name {
+            const FIELDS: &'static [$crate::layout::Field] = &[
+                $( $crate::layout::Field {
+                    name: stringify!($field),
+                    offset: core::mem::offset_of!($name, $field),
+                    size: core::mem::size_of::<$ty>(),
+                } ),*
+            ];
+            const TYPE_NAME: &'static str = $type_name;
+            const SCHEMA_NAME: &'static str = $schema_name;
+            const SCHEMA_MSG: &'static str = $msg;
+        }
+    };
+}
+pub(crate) use wire_struct;
+
+/// FNV-1a, 64 bit: a stable hash that needs no dependency.
+#[derive(Debug, Clone, Copy)]
+pub struct Fnv1a(u64);
+
+impl Default for Fnv1a {
+    fn default() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+}
+
+impl Fnv1a {
+    /// Mixes `bytes` into the hash.
+    pub fn write(&mut self, bytes: &[u8]) {
+        for byte in bytes {
+            self.0 ^= u64::from(*byte);
+            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+
+    /// Mixes a number into the hash.
+    pub fn write_usize(&mut self, value: usize) {
+        self.write(&(value as u64).to_le_bytes());
+    }
+
+    /// The hash so far.
+    pub fn finish(&self) -> u64 {
+        self.0
+    }
+}
+
+/// Mixes one type's name, size, alignment and every field's name, offset and size.
+pub fn fingerprint_type<T: Layout>(hash: &mut Fnv1a) {
+    hash.write(T::TYPE_NAME.as_bytes());
+    hash.write_usize(core::mem::size_of::<T>());
+    hash.write_usize(core::mem::align_of::<T>());
+    for field in T::FIELDS {
+        hash.write(field.name.as_bytes());
+        hash.write_usize(field.offset);
+        hash.write_usize(field.size);
+    }
+}
