@@ -37,7 +37,8 @@ macro_rules! wire_struct {
     ) => {
         $(#[doc = $doc])*
         #[repr(C)]
-        #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+        #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+        #[serde(default)]
         #[type_name($type_name)]
         pub struct $name {
             $( $(#[doc = $field_doc])* pub $field: $ty ),*

@@ -53,17 +53,33 @@ fn parse_msg(msg: &str) -> Vec<(String, String)> {
 /// alignment puts them at the struct's offsets; the struct has no implicit padding.
 fn assert_schema_matches<T: Layout>() {
     let parsed = parse_msg(T::SCHEMA_MSG);
-    assert_eq!(parsed.len(), T::FIELDS.len(), "{}: field count", T::SCHEMA_NAME);
+    assert_eq!(
+        parsed.len(),
+        T::FIELDS.len(),
+        "{}: field count",
+        T::SCHEMA_NAME
+    );
     let mut cdr_offset = 0usize;
     for ((ros_type, name), field) in parsed.iter().zip(T::FIELDS) {
         assert_eq!(name, field.name, "{}: field order", T::SCHEMA_NAME);
         let (size, align) = ros_type_size_align(ros_type);
         cdr_offset = cdr_offset.next_multiple_of(align);
         assert_eq!(size, field.size, "{}.{}: size", T::SCHEMA_NAME, name);
-        assert_eq!(cdr_offset, field.offset, "{}.{}: offset", T::SCHEMA_NAME, name);
+        assert_eq!(
+            cdr_offset,
+            field.offset,
+            "{}.{}: offset",
+            T::SCHEMA_NAME,
+            name
+        );
         cdr_offset += size;
     }
-    assert_eq!(cdr_offset, size_of::<T>(), "{}: implicit padding", T::SCHEMA_NAME);
+    assert_eq!(
+        cdr_offset,
+        size_of::<T>(),
+        "{}: implicit padding",
+        T::SCHEMA_NAME
+    );
 }
 
 fn offsets<T: Layout>() -> Vec<(&'static str, usize)> {
@@ -91,20 +107,98 @@ fn every_schema_matches_its_struct() {
 #[test]
 fn sizes_and_alignments_are_pinned() {
     let pinned: &[(&str, usize, usize, usize, usize)] = &[
-        ("SampleHeader", size_of::<SampleHeader>(), align_of::<SampleHeader>(), 24, 8),
-        ("Create2Sensors", size_of::<Create2Sensors>(), align_of::<Create2Sensors>(), 72, 8),
-        ("WheelSpeedCommand", size_of::<WheelSpeedCommand>(), align_of::<WheelSpeedCommand>(), 40, 8),
-        ("Compass", size_of::<Compass>(), align_of::<Compass>(), 72, 8),
+        (
+            "SampleHeader",
+            size_of::<SampleHeader>(),
+            align_of::<SampleHeader>(),
+            24,
+            8,
+        ),
+        (
+            "Create2Sensors",
+            size_of::<Create2Sensors>(),
+            align_of::<Create2Sensors>(),
+            72,
+            8,
+        ),
+        (
+            "WheelSpeedCommand",
+            size_of::<WheelSpeedCommand>(),
+            align_of::<WheelSpeedCommand>(),
+            40,
+            8,
+        ),
+        (
+            "Compass",
+            size_of::<Compass>(),
+            align_of::<Compass>(),
+            72,
+            8,
+        ),
         ("Pose", size_of::<Pose>(), align_of::<Pose>(), 192, 8),
-        ("HeadingSetpoint", size_of::<HeadingSetpoint>(), align_of::<HeadingSetpoint>(), 56, 8),
-        ("SimTruth", size_of::<SimTruth>(), align_of::<SimTruth>(), 96, 8),
-        ("Heartbeat", size_of::<Heartbeat>(), align_of::<Heartbeat>(), 64, 8),
-        ("ServiceStatusRow", size_of::<ServiceStatusRow>(), align_of::<ServiceStatusRow>(), 72, 8),
-        ("DaemonStatus", size_of::<DaemonStatus>(), align_of::<DaemonStatus>(), 32 + 16 * 72, 8),
-        ("DaemonEvent", size_of::<DaemonEvent>(), align_of::<DaemonEvent>(), 208, 8),
-        ("SimFault", size_of::<SimFault>(), align_of::<SimFault>(), 40, 8),
-        ("ControlRequest", size_of::<ControlRequest>(), align_of::<ControlRequest>(), 72, 8),
-        ("ControlResponse", size_of::<ControlResponse>(), align_of::<ControlResponse>(), 160, 8),
+        (
+            "HeadingSetpoint",
+            size_of::<HeadingSetpoint>(),
+            align_of::<HeadingSetpoint>(),
+            56,
+            8,
+        ),
+        (
+            "SimTruth",
+            size_of::<SimTruth>(),
+            align_of::<SimTruth>(),
+            96,
+            8,
+        ),
+        (
+            "Heartbeat",
+            size_of::<Heartbeat>(),
+            align_of::<Heartbeat>(),
+            64,
+            8,
+        ),
+        (
+            "ServiceStatusRow",
+            size_of::<ServiceStatusRow>(),
+            align_of::<ServiceStatusRow>(),
+            72,
+            8,
+        ),
+        (
+            "DaemonStatus",
+            size_of::<DaemonStatus>(),
+            align_of::<DaemonStatus>(),
+            32 + 16 * 72,
+            8,
+        ),
+        (
+            "DaemonEvent",
+            size_of::<DaemonEvent>(),
+            align_of::<DaemonEvent>(),
+            208,
+            8,
+        ),
+        (
+            "SimFault",
+            size_of::<SimFault>(),
+            align_of::<SimFault>(),
+            40,
+            8,
+        ),
+        (
+            "ControlRequest",
+            size_of::<ControlRequest>(),
+            align_of::<ControlRequest>(),
+            72,
+            8,
+        ),
+        (
+            "ControlResponse",
+            size_of::<ControlResponse>(),
+            align_of::<ControlResponse>(),
+            160,
+            8,
+        ),
     ];
     for (name, size, align, pinned_size, pinned_align) in pinned {
         assert_eq!(size, pinned_size, "size of {name}");
@@ -114,7 +208,10 @@ fn sizes_and_alignments_are_pinned() {
 
 #[test]
 fn field_offsets_are_pinned() {
-    assert_eq!(offsets::<SampleHeader>(), [("sequence", 0), ("acquired_ns", 8), ("published_ns", 16)]);
+    assert_eq!(
+        offsets::<SampleHeader>(),
+        [("sequence", 0), ("acquired_ns", 8), ("published_ns", 16)]
+    );
     assert_eq!(
         offsets::<Create2Sensors>(),
         [
@@ -145,7 +242,13 @@ fn field_offsets_are_pinned() {
     );
     assert_eq!(
         offsets::<WheelSpeedCommand>(),
-        [("header", 0), ("valid_until_ns", 24), ("left_mm_s", 32), ("right_mm_s", 34), ("reserved", 36)]
+        [
+            ("header", 0),
+            ("valid_until_ns", 24),
+            ("left_mm_s", 32),
+            ("right_mm_s", 34),
+            ("reserved", 36)
+        ]
     );
     assert_eq!(
         offsets::<Compass>(),
@@ -196,7 +299,14 @@ fn field_offsets_are_pinned() {
     );
     assert_eq!(
         offsets::<HeadingSetpoint>(),
-        [("header", 0), ("yaw_rad", 24), ("speed_mm_s", 32), ("deadline_ns", 40), ("mode", 48), ("reserved", 49)]
+        [
+            ("header", 0),
+            ("yaw_rad", 24),
+            ("speed_mm_s", 32),
+            ("deadline_ns", 40),
+            ("mode", 48),
+            ("reserved", 49)
+        ]
     );
     assert_eq!(
         offsets::<SimTruth>(),
@@ -220,7 +330,13 @@ fn field_offsets_are_pinned() {
     );
     assert_eq!(
         offsets::<Heartbeat>(),
-        [("header", 0), ("pid", 24), ("state", 28), ("reserved", 29), ("service", 32)]
+        [
+            ("header", 0),
+            ("pid", 24),
+            ("state", 28),
+            ("reserved", 29),
+            ("service", 32)
+        ]
     );
     assert_eq!(
         offsets::<ServiceStatusRow>(),
@@ -238,7 +354,12 @@ fn field_offsets_are_pinned() {
     );
     assert_eq!(
         offsets::<DaemonStatus>(),
-        [("header", 0), ("row_count", 24), ("daemon_pid", 28), ("rows", 32)]
+        [
+            ("header", 0),
+            ("row_count", 24),
+            ("daemon_pid", 28),
+            ("rows", 32)
+        ]
     );
     assert_eq!(
         offsets::<DaemonEvent>(),
@@ -256,13 +377,29 @@ fn field_offsets_are_pinned() {
     );
     assert_eq!(
         offsets::<SimFault>(),
-        [("header", 0), ("rate", 24), ("duration_ms", 32), ("kind", 36), ("reserved", 37)]
+        [
+            ("header", 0),
+            ("rate", 24),
+            ("duration_ms", 32),
+            ("kind", 36),
+            ("reserved", 37)
+        ]
     );
     assert_eq!(
         offsets::<ControlRequest>(),
-        [("header", 0), ("signal", 24), ("duration_ms", 28), ("operation", 32), ("reserved", 33), ("service", 40)]
+        [
+            ("header", 0),
+            ("signal", 24),
+            ("duration_ms", 28),
+            ("operation", 32),
+            ("reserved", 33),
+            ("service", 40)
+        ]
     );
-    assert_eq!(offsets::<ControlResponse>(), [("header", 0), ("ok", 24), ("reserved", 25), ("message", 32)]);
+    assert_eq!(
+        offsets::<ControlResponse>(),
+        [("header", 0), ("ok", 24), ("reserved", 25), ("message", 32)]
+    );
 }
 
 #[test]
@@ -295,12 +432,24 @@ fn schema_text_carries_its_dependencies() {
 #[test]
 fn registry_names_are_unique_and_found() {
     for (index, topic) in crate::TOPICS.iter().enumerate() {
-        assert!(crate::TOPICS[index + 1..].iter().all(|other| other.name != topic.name));
+        assert!(
+            crate::TOPICS[index + 1..]
+                .iter()
+                .all(|other| other.name != topic.name)
+        );
         assert_eq!(crate::registry::find(topic.name), Some(*topic));
-        assert_eq!(crate::registry::find(&format!("/{}", topic.name)), Some(*topic));
-        if topic.rate_hz > 0.0 && topic.name != "reckon/heartbeat" && topic.name != "daemon/status" {
+        assert_eq!(
+            crate::registry::find(&format!("/{}", topic.name)),
+            Some(*topic)
+        );
+        if topic.rate_hz > 0.0 && topic.name != "reckon/heartbeat" && topic.name != "daemon/status"
+        {
             // The logger needs at least 5 s of history to bridge a restart.
-            assert!(topic.history_depth as f64 >= 5.0 * topic.rate_hz, "{}", topic.name);
+            assert!(
+                topic.history_depth as f64 >= 5.0 * topic.rate_hz,
+                "{}",
+                topic.name
+            );
         }
     }
     assert_eq!(crate::registry::find("no/such/topic"), None);

@@ -12,6 +12,7 @@ pub trait Sample:
     + Default
     + core::fmt::Debug
     + serde::Serialize
+    + serde::de::DeserializeOwned
     + PartialEq
     + Send
     + 'static

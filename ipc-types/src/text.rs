@@ -1,7 +1,7 @@
 //! A fixed-size, zero-padded UTF-8 text field that can live in shared memory.
 
 use iceoryx2::prelude::ZeroCopySend;
-use serde::{Serialize, Serializer};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 /// Text of at most `N` bytes, zero-padded. Longer input is cut at a character boundary.
 #[repr(C)]
@@ -56,6 +56,19 @@ impl<const N: usize> core::fmt::Debug for FixedText<N> {
 impl<const N: usize> Serialize for FixedText<N> {
     fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         serializer.serialize_str(self.as_str())
+    }
+}
+
+impl<'de, const N: usize> Deserialize<'de> for FixedText<N> {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(deserializer)?;
+        if text.len() > N {
+            return Err(serde::de::Error::custom(format!(
+                "text of {} bytes does not fit in {N}",
+                text.len()
+            )));
+        }
+        Ok(Self::new(&text))
     }
 }
 

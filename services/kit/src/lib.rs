@@ -1,1 +1,29 @@
+//! # reckon-kit: what every reckon process does alike
+//!
+//! - [`node`]: iceoryx2 node creation under the configurable prefix (`--prefix`,
+//!   `RECKON_PREFIX`, default `reckon_`), so tests and robots on one machine never collide;
+//! - [`topic`]: a typed publisher that stamps the header and notifies, and a typed
+//!   subscriber with its listener, both opened with the registry's QoS;
+//! - [`heartbeat`]: the 10 Hz sign of life the daemon watches;
+//! - [`config`]: TOML loading whose errors name the file, the line and the key;
+//! - [`clock`]: `CLOCK_MONOTONIC` nanoseconds, the only clock that stamps samples;
+//! - [`logging`]: `tracing` to stderr, filtered by `RUST_LOG`;
+//! - [`signals`]: SIGTERM/SIGINT as a clean stop for loops that do not use a WaitSet.
+//!
+//! Services wait on a `WaitSet` (see [`node::waitset`]), never by polling.
 
+pub mod clock;
+pub mod config;
+pub mod heartbeat;
+pub mod logging;
+pub mod node;
+pub mod signals;
+pub mod topic;
+
+pub use clock::monotonic_ns;
+pub use heartbeat::HeartbeatPublisher;
+pub use node::{CommonArgs, IpcNode, Prefix};
+pub use topic::{TopicPublisher, TopicSubscriber};
+
+/// The iceoryx2 service flavour every reckon process uses: inter-process, single-threaded ports.
+pub type Ipc = iceoryx2::prelude::ipc::Service;

@@ -1,0 +1,41 @@
+//! The heartbeat every service publishes, which the daemon uses for readiness and hangs.
+
+use crate::{IpcNode, TopicPublisher};
+use reckon_ipc_types::{FixedText, Heartbeat, registry};
+use std::time::Duration;
+
+/// How often a service beats.
+pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
+
+/// Publishes this process's heartbeat on `reckon/heartbeat`.
+#[derive(Debug)]
+pub struct HeartbeatPublisher {
+    publisher: TopicPublisher<Heartbeat>,
+    template: Heartbeat,
+}
+
+impl HeartbeatPublisher {
+    /// A heartbeat for `service_name`.
+    pub fn new(node: &IpcNode, service_name: &str) -> anyhow::Result<Self> {
+        let publisher = TopicPublisher::new(node, registry::HEARTBEAT)?;
+        let template = Heartbeat {
+            pid: std::process::id(),
+            service: FixedText::new(service_name),
+            ..Heartbeat::default()
+        };
+        Ok(Self {
+            publisher,
+            template,
+        })
+    }
+
+    /// Publishes one beat in `state` (see `heartbeat_state`).
+    pub fn beat(&mut self, state: u8) -> anyhow::Result<()> {
+        let sample = Heartbeat {
+            state,
+            ..self.template
+        };
+        self.publisher.publish(sample, crate::monotonic_ns())?;
+        Ok(())
+    }
+}

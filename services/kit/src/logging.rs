@@ -1,0 +1,14 @@
+//! `tracing` set-up shared by every process.
+
+/// Logs to stderr, filtered by `RUST_LOG` (default `info`). The daemon captures stderr line
+/// by line and prefixes the service name, so lines carry no name of their own.
+pub fn init() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .compact()
+        .try_init();
+}

@@ -1,0 +1,144 @@
+//! iceoryx2 node creation under reckon's prefix.
+
+use crate::Ipc;
+use anyhow::{Context, bail};
+use iceoryx2::config::Config;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::{WaitSetRunError, WaitSetRunResult};
+
+/// Default iceoryx2 prefix of a reckon stack.
+pub const DEFAULT_PREFIX: &str = "reckon_";
+
+/// Command-line options every reckon process accepts.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CommonArgs {
+    /// iceoryx2 prefix: every shared-memory file of this stack starts with it. Give each
+    /// test and each independent stack on one machine its own.
+    #[arg(long, global = true, env = "RECKON_PREFIX", default_value = DEFAULT_PREFIX)]
+    pub prefix: String,
+}
+
+impl CommonArgs {
+    /// The validated prefix.
+    pub fn prefix(&self) -> anyhow::Result<Prefix> {
+        Prefix::new(&self.prefix)
+    }
+}
+
+/// A validated iceoryx2 prefix.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Prefix(String);
+
+impl Prefix {
+    /// Checks that `prefix` can begin a file name in `/dev/shm`.
+    pub fn new(prefix: &str) -> anyhow::Result<Self> {
+        if prefix.is_empty() || prefix.len() > 64 {
+            bail!("prefix must have 1 to 64 characters, got {:?}", prefix);
+        }
+        if let Some(bad) = prefix
+            .chars()
+            .find(|c| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-' || *c == '.'))
+        {
+            bail!("prefix {prefix:?} contains {bad:?}; use letters, digits, '_', '-' or '.'");
+        }
+        Ok(Self(prefix.to_string()))
+    }
+
+    /// The prefix text.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// The iceoryx2 configuration of this prefix.
+    pub fn iceoryx2_config(&self) -> anyhow::Result<Config> {
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(self.0.as_bytes())
+            .map_err(|error| anyhow::anyhow!("prefix {:?}: {error:?}", self.0))?;
+        Ok(config)
+    }
+}
+
+/// An iceoryx2 node of this prefix, and the config it was made with.
+pub struct IpcNode {
+    /// The node.
+    pub node: Node<Ipc>,
+    /// Its configuration (prefix applied).
+    pub config: Config,
+    /// The prefix.
+    pub prefix: Prefix,
+}
+
+impl std::fmt::Debug for IpcNode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("IpcNode")
+            .field("prefix", &self.prefix)
+            .finish()
+    }
+}
+
+impl IpcNode {
+    /// Creates a node named `name` under `prefix`. iceoryx2's own signal handling is left on:
+    /// WaitSets of this node report SIGTERM/SIGINT as a termination request, which the
+    /// service loop turns into a clean stop.
+    pub fn new(prefix: &Prefix, name: &str) -> anyhow::Result<Self> {
+        let config = prefix.iceoryx2_config()?;
+        let node_name = NodeName::new(name)
+            .map_err(|error| anyhow::anyhow!("node name {name:?}: {error:?}"))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .create::<Ipc>()
+            .map_err(|error| anyhow::anyhow!("{error:?}"))
+            .with_context(|| {
+                format!(
+                    "creating iceoryx2 node {name:?} under prefix {:?}",
+                    prefix.0
+                )
+            })?;
+        Ok(Self {
+            node,
+            config,
+            prefix: prefix.clone(),
+        })
+    }
+
+    /// A WaitSet that reports SIGTERM/SIGINT as termination requests.
+    pub fn waitset(&self) -> anyhow::Result<WaitSet<Ipc>> {
+        waitset()
+    }
+}
+
+/// A WaitSet that reports SIGTERM/SIGINT as termination requests.
+pub fn waitset() -> anyhow::Result<WaitSet<Ipc>> {
+    WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<Ipc>()
+        .map_err(|error| anyhow::anyhow!("creating WaitSet: {error:?}"))
+}
+
+/// Turns a WaitSet result into "keep going?": `false` on SIGTERM/SIGINT or a stop request.
+pub fn keep_running(result: Result<WaitSetRunResult, WaitSetRunError>) -> anyhow::Result<bool> {
+    match result {
+        Ok(WaitSetRunResult::AllEventsHandled) => Ok(true),
+        Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => {
+            tracing::info!("termination requested, stopping");
+            Ok(false)
+        }
+        Ok(WaitSetRunResult::StopRequest) => Ok(false),
+        Err(error) => bail!("WaitSet failed: {error:?}"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rejects_prefixes_that_cannot_name_a_file() {
+        assert!(Prefix::new("reckon_").is_ok());
+        assert!(Prefix::new("test-1.a_").is_ok());
+        assert!(Prefix::new("").is_err());
+        let error = Prefix::new("a/b").unwrap_err().to_string();
+        assert!(error.contains("'/'"), "{error}");
+    }
+}

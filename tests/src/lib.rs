@@ -1,0 +1,254 @@
+//! The harness of reckon's end-to-end tests.
+//!
+//! Every test gets its own iceoryx2 prefix and temp dir, runs the real binaries of
+//! `target/<profile>/` as child processes, ends itself on a watchdog if something hangs,
+//! and on drop kills what it started and removes `/dev/shm/<prefix>*`.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The directory holding the project's binaries (the test's own profile).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/<test>-<hash>
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>");
+    dir.to_path_buf()
+}
+
+/// Path of the project binary `name`; fails the test with a hint when it was not built.
+pub fn bin(name: &str) -> PathBuf {
+    let path = bin_dir().join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: build the binaries first (`cargo build --release --workspace`, which ./scripts/test.sh does)",
+        path.display()
+    );
+    path
+}
+
+/// One test's isolated world: prefix, temp dir, children, watchdog.
+pub struct Harness {
+    /// The iceoryx2 prefix of this test.
+    pub prefix: String,
+    /// A directory of this test's own.
+    pub dir: PathBuf,
+    children: Arc<Mutex<Vec<Child>>>,
+    done: Arc<AtomicBool>,
+}
+
+impl Harness {
+    /// A harness named after the test; the watchdog ends the whole test process after
+    /// `watchdog` so a hang fails instead of blocking CI.
+    pub fn new(test_name: &str, watchdog: Duration) -> Self {
+        let prefix = format!("rt{}_{}_", std::process::id(), sanitize(test_name));
+        let dir = std::env::temp_dir().join(format!("reckon-test-{prefix}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let children: Arc<Mutex<Vec<Child>>> = Arc::default();
+        let done = Arc::new(AtomicBool::new(false));
+        {
+            let children = Arc::clone(&children);
+            let done = Arc::clone(&done);
+            let prefix = prefix.clone();
+            let name = test_name.to_string();
+            std::thread::spawn(move || {
+                let start = Instant::now();
+                while start.elapsed() < watchdog {
+                    if done.load(Ordering::Relaxed) {
+                        return;
+                    }
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                eprintln!("WATCHDOG: test {name} still running after {watchdog:?}; killing it");
+                if let Ok(mut children) = children.lock() {
+                    for child in children.iter_mut() {
+                        kill_group(child);
+                    }
+                }
+                remove_shm(&prefix);
+                std::process::exit(101);
+            });
+        }
+        Self {
+            prefix,
+            dir,
+            children,
+            done,
+        }
+    }
+
+    /// A command for project binary `name`, with this test's prefix in its environment.
+    pub fn command(&self, name: &str) -> Command {
+        let mut command = Command::new(bin(name));
+        command.env("RECKON_PREFIX", &self.prefix);
+        command.env(
+            "RUST_LOG",
+            std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
+        );
+        command.current_dir(&self.dir);
+        command
+    }
+
+    /// Starts `command` as a child in its own process group, owned by the harness.
+    pub fn spawn(&self, mut command: Command) -> u32 {
+        use std::os::unix::process::CommandExt;
+        command.process_group(0);
+        let child = command.spawn().expect("spawn child");
+        let pid = child.id();
+        self.children.lock().expect("children").push(child);
+        pid
+    }
+
+    /// Starts `command` with stdout piped; returns the pid and a line reader.
+    pub fn spawn_with_stdout(&self, mut command: Command) -> (u32, Lines) {
+        use std::os::unix::process::CommandExt;
+        command.process_group(0).stdout(Stdio::piped());
+        let mut child = command.spawn().expect("spawn child");
+        let stdout = child.stdout.take().expect("stdout");
+        let pid = child.id();
+        self.children.lock().expect("children").push(child);
+        (pid, Lines::new(stdout))
+    }
+
+    /// Runs `command` to its end and returns its output.
+    pub fn run(&self, mut command: Command) -> Output {
+        command.output().expect("run command")
+    }
+
+    /// Sends `signal` to the child `pid`.
+    pub fn signal(&self, pid: u32, signal: nix::sys::signal::Signal) {
+        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), signal);
+    }
+
+    /// Waits up to `timeout` for child `pid` to end; its exit status if it did.
+    pub fn wait_exit(&self, pid: u32, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let start = Instant::now();
+        loop {
+            {
+                let mut children = self.children.lock().expect("children");
+                if let Some(child) = children.iter_mut().find(|c| c.id() == pid) {
+                    if let Ok(Some(status)) = child.try_wait() {
+                        return Some(status);
+                    }
+                } else {
+                    return None;
+                }
+            }
+            if start.elapsed() > timeout {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Names of this prefix's files in `/dev/shm`.
+    pub fn shm_files(&self) -> Vec<String> {
+        shm_files(&self.prefix)
+    }
+}
+
+impl Drop for Harness {
+    fn drop(&mut self) {
+        if let Ok(mut children) = self.children.lock() {
+            for child in children.iter_mut() {
+                kill_group(child);
+            }
+        }
+        remove_shm(&self.prefix);
+        let _ = std::fs::remove_dir_all(&self.dir);
+        self.done.store(true, Ordering::Relaxed);
+    }
+}
+
+fn sanitize(name: &str) -> String {
+    name.chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .take(24)
+        .collect()
+}
+
+fn kill_group(child: &mut Child) {
+    let pid = child.id() as i32;
+    let _ = nix::sys::signal::killpg(
+        nix::unistd::Pid::from_raw(pid),
+        nix::sys::signal::Signal::SIGKILL,
+    );
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+fn shm_files(prefix: &str) -> Vec<String> {
+    let mut names = Vec::new();
+    for dir in [
+        "/dev/shm",
+        "/tmp/iceoryx2/nodes",
+        "/tmp/iceoryx2/services",
+        "/tmp/iceoryx2",
+    ] {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for entry in entries.flatten() {
+                let name = entry.file_name().to_string_lossy().to_string();
+                if name.starts_with(prefix) {
+                    names.push(format!("{dir}/{name}"));
+                }
+            }
+        }
+    }
+    names
+}
+
+/// Removes every file of `prefix` from `/dev/shm` and iceoryx2's root folder.
+pub fn remove_shm(prefix: &str) {
+    for path in shm_files(prefix) {
+        let path = Path::new(&path);
+        if path.is_dir() {
+            let _ = std::fs::remove_dir_all(path);
+        } else {
+            let _ = std::fs::remove_file(path);
+        }
+    }
+}
+
+/// Lines of a child's output, read on a thread so a wait can time out.
+pub struct Lines {
+    receiver: std::sync::mpsc::Receiver<String>,
+}
+
+impl Lines {
+    fn new(stream: impl std::io::Read + Send + 'static) -> Self {
+        let (sender, receiver) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stream).lines() {
+                let Ok(line) = line else { break };
+                if sender.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Self { receiver }
+    }
+
+    /// The next line, or `None` after `timeout` or at the end of the stream.
+    pub fn next_line(&self, timeout: Duration) -> Option<String> {
+        self.receiver.recv_timeout(timeout).ok()
+    }
+}
+
+/// Polls `condition` every 20 ms until it holds or `timeout` passes.
+pub fn wait_until(timeout: Duration, mut condition: impl FnMut() -> bool) -> bool {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        if condition() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    condition()
+}

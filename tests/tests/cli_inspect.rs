@@ -1,0 +1,119 @@
+//! `reckon echo` and `reckon list` against a real publisher process.
+
+use reckon_tests::Harness;
+use std::time::Duration;
+
+#[test]
+fn echo_json_prints_five_consecutive_samples_as_published() {
+    let harness = Harness::new("echo_json", Duration::from_secs(60));
+    let mut publisher = harness.command("reckon");
+    publisher.args([
+        "pub",
+        "control/setpoint",
+        r#"{"mode":1,"yaw_rad":0.75,"speed_mm_s":120.5,"deadline_ns":42}"#,
+        "--rate",
+        "50",
+        "--count",
+        "500",
+        "--wait-for-subscribers",
+        "1",
+    ]);
+    harness.spawn(publisher);
+
+    let mut echo = harness.command("reckon");
+    echo.args([
+        "echo",
+        "control/setpoint",
+        "--json",
+        "--count",
+        "5",
+        "--timeout-s",
+        "10",
+    ]);
+    let output = harness.run(echo);
+    assert!(
+        output.status.success(),
+        "echo failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let text = String::from_utf8(output.stdout).unwrap();
+    let samples: Vec<serde_json::Value> = text
+        .lines()
+        .map(|line| serde_json::from_str(line).expect("one JSON object per line"))
+        .collect();
+    assert_eq!(samples.len(), 5, "{text}");
+    let first = samples[0]["header"]["sequence"].as_u64().unwrap();
+    for (index, sample) in samples.iter().enumerate() {
+        assert_eq!(
+            sample["header"]["sequence"].as_u64().unwrap(),
+            first + index as u64
+        );
+        assert_eq!(sample["mode"], 1);
+        assert_eq!(sample["yaw_rad"], 0.75);
+        assert_eq!(sample["speed_mm_s"], 120.5);
+        assert_eq!(sample["deadline_ns"], 42);
+        let acquired = sample["header"]["acquired_ns"].as_u64().unwrap();
+        let published = sample["header"]["published_ns"].as_u64().unwrap();
+        assert!(acquired > 0 && published >= acquired);
+    }
+}
+
+#[test]
+fn echo_of_an_unknown_topic_names_the_known_ones() {
+    let harness = Harness::new("echo_unknown", Duration::from_secs(30));
+    let mut echo = harness.command("reckon");
+    echo.args(["echo", "no/such/topic"]);
+    let output = harness.run(echo);
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("unknown topic \"no/such/topic\""),
+        "{stderr}"
+    );
+    assert!(stderr.contains("odometry/fused"), "{stderr}");
+}
+
+#[test]
+fn echo_without_a_publisher_says_so() {
+    let harness = Harness::new("echo_nopub", Duration::from_secs(30));
+    let mut echo = harness.command("reckon");
+    echo.args([
+        "--prefix",
+        &harness.prefix,
+        "echo",
+        "odometry/fused",
+        "--timeout-s",
+        "0.5",
+    ]);
+    let output = harness.run(echo);
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("no publisher on odometry/fused"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn list_shows_every_registered_topic_and_a_live_publisher() {
+    let harness = Harness::new("list", Duration::from_secs(60));
+    let mut publisher = harness.command("reckon");
+    publisher.args(["pub", "control/setpoint", "{}", "--rate", "20"]);
+    harness.spawn(publisher);
+    let found = reckon_tests::wait_until(Duration::from_secs(10), || {
+        let mut list = harness.command("reckon");
+        // --prefix after the subcommand works too.
+        list.args(["list", "--json", "--prefix", &harness.prefix]);
+        let output = harness.run(list);
+        let text = String::from_utf8_lossy(&output.stdout).to_string();
+        let rows: Vec<serde_json::Value> = text
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect();
+        rows.len() == reckon_ipc_types::TOPICS.len()
+            && rows
+                .iter()
+                .any(|row| row["topic"] == "control/setpoint" && row["publishers"] == 1)
+    });
+    assert!(found, "reckon list did not show the publisher");
+}

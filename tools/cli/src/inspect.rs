@@ -1,0 +1,329 @@
+//! `reckon list`, `reckon echo`, `reckon pub`.
+
+use anyhow::{Context, anyhow, bail};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::PortFactory;
+use reckon_ipc_types::registry::{self, TopicVisitor};
+use reckon_ipc_types::{Sample, TOPICS, Topic};
+use reckon_kit::topic::{Access, SubscriberOptions, pubsub_service};
+use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber};
+use std::io::Write;
+use std::time::{Duration, Instant};
+
+/// Finds `name` in the registry, or says which topics exist.
+pub fn find_topic(name: &str) -> anyhow::Result<&'static Topic> {
+    registry::find(name).ok_or_else(|| {
+        let known: Vec<&str> = TOPICS.iter().map(|t| t.name).collect();
+        anyhow!("unknown topic {name:?}; known topics: {}", known.join(", "))
+    })
+}
+
+fn tool_node(prefix: &Prefix, tool: &str) -> anyhow::Result<IpcNode> {
+    IpcNode::new(prefix, &format!("reckon-{tool}-{}", std::process::id()))
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ListArgs {
+    /// One JSON object per topic instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+struct Counts;
+impl TopicVisitor for Counts {
+    type Output = Box<dyn Fn(&IpcNode) -> Option<(usize, usize)>>;
+    fn visit<T: Sample>(self, topic: &'static Topic) -> Self::Output {
+        Box::new(move |node| {
+            let service = pubsub_service::<T>(node, topic, Access::OpenOnly).ok()?;
+            let dynamic = service.dynamic_config();
+            Some((
+                dynamic.number_of_publishers(),
+                dynamic.number_of_subscribers(),
+            ))
+        })
+    }
+}
+
+struct TypeNameOf;
+impl TopicVisitor for TypeNameOf {
+    type Output = &'static str;
+    fn visit<T: Sample>(self, _: &'static Topic) -> &'static str {
+        T::TYPE_NAME
+    }
+}
+
+pub fn list(prefix: &Prefix, args: &ListArgs) -> anyhow::Result<()> {
+    let node = tool_node(prefix, "list")?;
+    let mut out = std::io::stdout().lock();
+    if !args.json {
+        writeln!(
+            out,
+            "{:<26} {:<24} {:>8} {:>4} {:>4}  DESCRIPTION",
+            "TOPIC", "TYPE", "RATE_HZ", "PUB", "SUB"
+        )?;
+    }
+    for topic in TOPICS {
+        let counts = registry::visit(topic, Counts)(&node);
+        let type_name = registry::visit(topic, TypeNameOf);
+        // The tool's own node does not count: list opens services, it creates no port.
+        let (publishers, subscribers) = counts.unwrap_or((0, 0));
+        if args.json {
+            let row = serde_json::json!({
+                "topic": topic.name,
+                "type": type_name,
+                "nominal_rate_hz": topic.rate_hz,
+                "history_depth": topic.history_depth,
+                "exists": counts.is_some(),
+                "publishers": publishers,
+                "subscribers": subscribers,
+                "published_by": topic.publisher,
+            });
+            writeln!(out, "{row}")?;
+        } else {
+            let rate = if topic.rate_hz > 0.0 {
+                format!("{:.1}", topic.rate_hz)
+            } else {
+                "event".into()
+            };
+            let (p, s) = match counts {
+                Some((p, s)) => (p.to_string(), s.to_string()),
+                None => ("-".into(), "-".into()),
+            };
+            writeln!(
+                out,
+                "{:<26} {:<24} {:>8} {:>4} {:>4}  {}",
+                topic.name, type_name, rate, p, s, topic.description
+            )?;
+        }
+    }
+    Ok(())
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EchoArgs {
+    /// Topic name, e.g. `create2/sensors` (see `reckon list`).
+    topic: String,
+    /// One JSON object per line instead of the readable form.
+    #[arg(long)]
+    json: bool,
+    /// Stop after this many samples.
+    #[arg(long, short = 'n')]
+    count: Option<u64>,
+    /// Fail when no sample arrives for this long [s].
+    #[arg(long, default_value_t = 5.0)]
+    timeout_s: f64,
+    /// Also print the samples the publisher still holds (its history).
+    #[arg(long)]
+    history: bool,
+}
+
+struct Echo<'a> {
+    node: &'a IpcNode,
+    args: &'a EchoArgs,
+}
+
+impl TopicVisitor for Echo<'_> {
+    type Output = anyhow::Result<()>;
+    fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
+        let options = SubscriberOptions {
+            buffer_size: reckon_kit::topic::max_buffer_size(topic),
+            history: if self.args.history {
+                topic.history_depth
+            } else {
+                0
+            },
+        };
+        let subscriber = TopicSubscriber::<T>::open_existing(self.node, topic, options)
+            .map_err(|_| {
+                anyhow!(
+                    "no publisher on {}: the topic does not exist under prefix {:?} (is the stack running?)",
+                    topic.name,
+                    self.node.prefix.as_str()
+                )
+            })?;
+        let timeout = Duration::from_secs_f64(self.args.timeout_s.max(0.001));
+        let waitset = reckon_kit::node::waitset()?;
+        let guard = waitset
+            .attach_deadline(subscriber.listener(), timeout)
+            .map_err(|error| anyhow!("attaching listener: {error:?}"))?;
+        let mut printed = 0u64;
+        let mut out = std::io::stdout().lock();
+        let mut failure: Option<anyhow::Error> = None;
+        let started = Instant::now();
+        let print = |sample: &T, out: &mut std::io::StdoutLock<'_>| -> anyhow::Result<()> {
+            if self.args.json {
+                serde_json::to_writer(&mut *out, sample)?;
+                writeln!(out)?;
+            } else {
+                writeln!(out, "--- {} #{}", topic.name, sample.header().sequence)?;
+                write_readable(out, &serde_json::to_value(sample)?, 0)?;
+            }
+            out.flush()?;
+            Ok(())
+        };
+        // Samples queued before the wait (history) are printed first.
+        let limit = self.args.count.unwrap_or(u64::MAX);
+        subscriber.drain(|sample| {
+            if printed < limit && failure.is_none() {
+                if let Err(error) = print(sample, &mut out) {
+                    failure = Some(error);
+                }
+                printed += 1;
+            }
+        })?;
+        while printed < limit && failure.is_none() {
+            let result = waitset.wait_and_process_once(|id| {
+                if id.has_missed_deadline(&guard) {
+                    failure = Some(if subscriber.publisher_count() == 0 {
+                        anyhow!(
+                            "no publisher on {} (waited {:.1} s)",
+                            topic.name,
+                            timeout.as_secs_f64()
+                        )
+                    } else {
+                        anyhow!(
+                            "no sample on {} for {:.1} s",
+                            topic.name,
+                            timeout.as_secs_f64()
+                        )
+                    });
+                    return CallbackProgression::Stop;
+                }
+                if let Err(error) = subscriber.drain(|sample| {
+                    if printed < limit && failure.is_none() {
+                        if let Err(error) = print(sample, &mut out) {
+                            failure = Some(error);
+                        }
+                        printed += 1;
+                    }
+                }) {
+                    failure = Some(error);
+                }
+                CallbackProgression::Continue
+            });
+            if !reckon_kit::node::keep_running(result)? {
+                break;
+            }
+        }
+        if let Some(error) = failure {
+            // A closed stdout (`| head`) is a normal end for a printing tool.
+            if error
+                .downcast_ref::<std::io::Error>()
+                .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
+            {
+                return Ok(());
+            }
+            return Err(error);
+        }
+        tracing::debug!("echo printed {printed} samples in {:?}", started.elapsed());
+        Ok(())
+    }
+}
+
+fn write_readable(
+    out: &mut impl Write,
+    value: &serde_json::Value,
+    indent: usize,
+) -> std::io::Result<()> {
+    if let serde_json::Value::Object(map) = value {
+        for (key, value) in map {
+            match value {
+                serde_json::Value::Object(_) => {
+                    writeln!(out, "{:indent$}{key}:", "", indent = indent)?;
+                    write_readable(out, value, indent + 2)?;
+                }
+                serde_json::Value::Array(items) if items.iter().any(|v| v.is_object()) => {
+                    writeln!(out, "{:indent$}{key}:", "", indent = indent)?;
+                    for (index, item) in items.iter().enumerate() {
+                        writeln!(out, "{:indent$}- [{index}]", "", indent = indent + 2)?;
+                        write_readable(out, item, indent + 4)?;
+                    }
+                }
+                other => writeln!(out, "{:indent$}{key}: {other}", "", indent = indent)?,
+            }
+        }
+    }
+    Ok(())
+}
+
+pub fn echo(prefix: &Prefix, args: &EchoArgs) -> anyhow::Result<()> {
+    let topic = find_topic(&args.topic)?;
+    let node = tool_node(prefix, "echo")?;
+    registry::visit(topic, Echo { node: &node, args })
+}
+
+#[derive(Debug, clap::Args)]
+pub struct PubArgs {
+    /// Topic name, e.g. `control/setpoint`.
+    topic: String,
+    /// The sample as JSON; fields left out are zero, the header is stamped by the tool.
+    #[arg(default_value = "{}")]
+    json: String,
+    /// Samples per second.
+    #[arg(long, default_value_t = 1.0)]
+    rate: f64,
+    /// Stop after this many samples (default: until Ctrl-C).
+    #[arg(long, short = 'n')]
+    count: Option<u64>,
+    /// Wait until this many subscribers are connected before the first sample.
+    #[arg(long, default_value_t = 0)]
+    wait_for_subscribers: usize,
+}
+
+struct Publish<'a> {
+    node: &'a IpcNode,
+    args: &'a PubArgs,
+}
+
+impl TopicVisitor for Publish<'_> {
+    type Output = anyhow::Result<()>;
+    fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
+        let sample: T = serde_json::from_str(&self.args.json)
+            .with_context(|| format!("the JSON does not fit {} ({})", topic.name, T::TYPE_NAME))?;
+        if !(self.args.rate > 0.0 && self.args.rate <= 10_000.0) {
+            bail!("--rate must be in (0, 10000], got {}", self.args.rate);
+        }
+        let mut publisher = TopicPublisher::<T>::new(self.node, topic)?;
+        let pubsub = pubsub_service::<T>(self.node, topic, Access::OpenOnly)?;
+        let waitset = reckon_kit::node::waitset()?;
+        let period = Duration::from_secs_f64(1.0 / self.args.rate);
+        let tick = waitset
+            .attach_interval(period)
+            .map_err(|error| anyhow!("{error:?}"))?;
+        let limit = self.args.count.unwrap_or(u64::MAX);
+        let mut sent = 0u64;
+        let mut failure = None;
+        while sent < limit {
+            let result = waitset.wait_and_process_once(|id| {
+                if id.has_event_from(&tick) {
+                    if pubsub.dynamic_config().number_of_subscribers()
+                        < self.args.wait_for_subscribers
+                    {
+                        return CallbackProgression::Continue;
+                    }
+                    match publisher.publish(sample, reckon_kit::monotonic_ns()) {
+                        Ok(_) => sent += 1,
+                        Err(error) => {
+                            failure = Some(error);
+                            return CallbackProgression::Stop;
+                        }
+                    }
+                }
+                CallbackProgression::Continue
+            });
+            if let Some(error) = failure.take() {
+                return Err(error);
+            }
+            if !reckon_kit::node::keep_running(result)? {
+                break;
+            }
+        }
+        Ok(())
+    }
+}
+
+pub fn publish(prefix: &Prefix, args: &PubArgs) -> anyhow::Result<()> {
+    let topic = find_topic(&args.topic)?;
+    let node = tool_node(prefix, "pub")?;
+    registry::visit(topic, Publish { node: &node, args })
+}

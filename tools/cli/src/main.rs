@@ -1,0 +1,49 @@
+//! `reckon`: the command-line tool of the reckon robot runtime.
+
+mod inspect;
+
+use clap::{Parser, Subcommand};
+use reckon_kit::CommonArgs;
+
+/// reckon: inspect and command a running reckon stack.
+///
+/// Every command attaches to the stack's iceoryx2 shared memory as a separate process.
+/// `--prefix` (or RECKON_PREFIX) picks the stack; it may stand before or after the command.
+#[derive(Debug, Parser)]
+#[command(name = "reckon", version, propagate_version = true)]
+struct Cli {
+    #[command(flatten)]
+    common: CommonArgs,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// List every registered topic with its publishers and subscribers.
+    ///
+    /// Example: reckon list --json
+    List(inspect::ListArgs),
+    /// Print the samples of a topic as they arrive.
+    ///
+    /// Example: reckon echo odometry/fused --count 5 --json
+    Echo(inspect::EchoArgs),
+    /// Publish samples on a topic from JSON (fields left out are zero).
+    ///
+    /// Example: reckon pub control/setpoint '{"mode":1,"yaw_rad":0.5,"speed_mm_s":100}' --rate 10
+    Pub(inspect::PubArgs),
+}
+
+fn main() {
+    reckon_kit::logging::init();
+    let cli = Cli::parse();
+    let result = cli.common.prefix().and_then(|prefix| match cli.command {
+        Command::List(args) => inspect::list(&prefix, &args),
+        Command::Echo(args) => inspect::echo(&prefix, &args),
+        Command::Pub(args) => inspect::publish(&prefix, &args),
+    });
+    if let Err(error) = result {
+        eprintln!("reckon: {error:#}");
+        std::process::exit(1);
+    }
+}
