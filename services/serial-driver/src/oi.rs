@@ -106,7 +106,10 @@ impl CommandBytes {
     fn new(prefix: &[u8]) -> Self {
         let mut bytes = [0u8; 64];
         bytes[..prefix.len()].copy_from_slice(prefix);
-        Self { bytes, len: prefix.len() }
+        Self {
+            bytes,
+            len: prefix.len(),
+        }
     }
 
     fn push(&mut self, byte: u8) {
@@ -252,7 +255,10 @@ pub struct PacketValues {
 
 impl Default for PacketValues {
     fn default() -> Self {
-        Self { values: [0; 59], present: 0 }
+        Self {
+            values: [0; 59],
+            present: 0,
+        }
     }
 }
 
@@ -279,7 +285,9 @@ impl PacketValues {
                 let mut offset = 0;
                 for member in members {
                     let size = packet_size(member).unwrap_or(0);
-                    let Some(bytes) = data.get(offset..offset + size) else { return false };
+                    let Some(bytes) = data.get(offset..offset + size) else {
+                        return false;
+                    };
                     self.decode_single(member, bytes);
                     offset += size;
                 }
@@ -359,7 +367,9 @@ pub fn encode_stream_frame(ids: &[u8], values: &PacketValues, out: &mut [u8]) ->
     }
     out[0] = STREAM_HEADER;
     out[1] = (length - 2) as u8;
-    let sum = out[..length].iter().fold(0u8, |acc, b| acc.wrapping_add(*b));
+    let sum = out[..length]
+        .iter()
+        .fold(0u8, |acc, b| acc.wrapping_add(*b));
     out[length] = 0u8.wrapping_sub(sum);
     length + 1
 }
@@ -488,7 +498,9 @@ impl StreamDecoder {
         if bytes[0] != STREAM_HEADER {
             return Check::Bad { candidate: false };
         }
-        let Some(&n) = bytes.get(1) else { return Check::NeedMore };
+        let Some(&n) = bytes.get(1) else {
+            return Check::NeedMore;
+        };
         let body = usize::from(n);
         let plausible = match self.expected_body {
             Some(expected) => body == expected,
@@ -526,7 +538,9 @@ impl StreamDecoder {
             {
                 return Check::Bad { candidate: true };
             }
-            let Some(size) = data_size(id) else { return Check::Bad { candidate: true } };
+            let Some(size) = data_size(id) else {
+                return Check::Bad { candidate: true };
+            };
             let Some(data) = frame.get(offset + 1..offset + 1 + size) else {
                 return Check::Bad { candidate: true };
             };
@@ -558,8 +572,9 @@ enum Check {
 /// The packets the serial driver streams: everything a `Create2Sensors` sample carries.
 /// 7 bumps, 9–12 cliffs, 21 charging, 22–26 battery, 35 mode, 39–42 requested, 43–44
 /// encoders, 45 light bumper, 54–55 wheel currents, 58 stasis: 67 bytes, well under 172.
-pub const DRIVER_STREAM_IDS: &[u8] =
-    &[7, 9, 10, 11, 12, 21, 22, 23, 24, 25, 26, 35, 39, 40, 41, 42, 43, 44, 45, 54, 55, 58];
+pub const DRIVER_STREAM_IDS: &[u8] = &[
+    7, 9, 10, 11, 12, 21, 22, 23, 24, 25, 26, 35, 39, 40, 41, 42, 43, 44, 45, 54, 55, 58,
+];
 
 /// Fills the fields of a sensors sample from decoded packet values (the header, counters
 /// and link state are the driver's).

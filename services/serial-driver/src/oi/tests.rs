@@ -9,10 +9,19 @@ fn decode_all(decoder: &mut StreamDecoder, bytes: &[u8]) -> Vec<PacketValues> {
 
 #[test]
 fn encodes_the_spec_worked_commands() {
-    assert_eq!(drive_direct(100, 200).as_slice(), [0x91, 0x00, 0xC8, 0x00, 0x64]);
+    assert_eq!(
+        drive_direct(100, 200).as_slice(),
+        [0x91, 0x00, 0xC8, 0x00, 0x64]
+    );
     assert_eq!(drive(-200, 500).as_slice(), [0x89, 0xFF, 0x38, 0x01, 0xF4]);
-    assert_eq!(drive(100, RADIUS_SPIN_CLOCKWISE).as_slice(), [0x89, 0x00, 0x64, 0xFF, 0xFF]);
-    assert_eq!(drive(300, RADIUS_STRAIGHT).as_slice(), [0x89, 0x01, 0x2C, 0x80, 0x00]);
+    assert_eq!(
+        drive(100, RADIUS_SPIN_CLOCKWISE).as_slice(),
+        [0x89, 0x00, 0x64, 0xFF, 0xFF]
+    );
+    assert_eq!(
+        drive(300, RADIUS_STRAIGHT).as_slice(),
+        [0x89, 0x01, 0x2C, 0x80, 0x00]
+    );
     assert_eq!(stream(&[43, 44]).as_slice(), [0x94, 0x02, 0x2B, 0x2C]);
     assert_eq!(query_list(&[35, 22]).as_slice(), [0x95, 0x02, 0x23, 0x16]);
     assert_eq!(pause_resume(false).as_slice(), [150, 0]);
@@ -26,12 +35,27 @@ fn encodes_the_spec_worked_commands() {
 
 #[test]
 fn drive_direct_clamps_to_500_mm_s() {
-    assert_eq!(drive_direct(-900, 900).as_slice(), [145, 0x01, 0xF4, 0xFE, 0x0C]);
+    assert_eq!(
+        drive_direct(-900, 900).as_slice(),
+        [145, 0x01, 0xF4, 0xFE, 0x0C]
+    );
 }
 
 #[test]
 fn group_sizes_match_the_spec() {
-    let expected = [(0, 26), (1, 10), (2, 6), (3, 10), (4, 14), (5, 12), (6, 52), (100, 80), (101, 28), (106, 12), (107, 9)];
+    let expected = [
+        (0, 26),
+        (1, 10),
+        (2, 6),
+        (3, 10),
+        (4, 14),
+        (5, 12),
+        (6, 52),
+        (100, 80),
+        (101, 28),
+        (106, 12),
+        (107, 9),
+    ];
     for (group, size) in expected {
         assert_eq!(data_size(group), Some(size), "group {group}");
     }
@@ -77,7 +101,10 @@ fn a_frame_full_of_0x13_is_not_mistaken_for_headers() {
 #[test]
 fn rejects_frame_with_bad_checksum_and_counts_it() {
     let mut decoder = StreamDecoder::new();
-    let frames = decode_all(&mut decoder, &[0x13, 0x06, 0x2B, 0xFF, 0xDC, 0x2C, 0x00, 0x28, 0x8E]);
+    let frames = decode_all(
+        &mut decoder,
+        &[0x13, 0x06, 0x2B, 0xFF, 0xDC, 0x2C, 0x00, 0x28, 0x8E],
+    );
     assert!(frames.is_empty());
     assert!(decoder.stats().bad_frames >= 1);
     assert_eq!(decoder.stats().good_frames, 0);
@@ -98,13 +125,27 @@ fn stream_frames_round_trip_through_the_encoder() {
     let mut values = PacketValues::default();
     for id in 7..=58u8 {
         let size = packet_size(id).unwrap();
-        let value = if size == 1 { i32::from(id) } else { 1000 + i32::from(id) };
-        values.set(id, if packet_is_signed(id) && id % 2 == 0 { -value } else { value });
+        let value = if size == 1 {
+            i32::from(id)
+        } else {
+            1000 + i32::from(id)
+        };
+        values.set(
+            id,
+            if packet_is_signed(id) && id % 2 == 0 {
+                -value
+            } else {
+                value
+            },
+        );
     }
     let mut out = [0u8; 200];
     let len = encode_stream_frame(DRIVER_STREAM_IDS, &values, &mut out);
     assert!(len > 0 && len <= MAX_STREAM_BODY + 3);
-    let frames = decode_all(&mut StreamDecoder::expecting(DRIVER_STREAM_IDS), &out[..len]);
+    let frames = decode_all(
+        &mut StreamDecoder::expecting(DRIVER_STREAM_IDS),
+        &out[..len],
+    );
     assert_eq!(frames.len(), 1);
     for id in DRIVER_STREAM_IDS {
         assert_eq!(frames[0].get(*id), values.get(*id), "packet {id}");
@@ -115,11 +156,13 @@ fn stream_frames_round_trip_through_the_encoder() {
     let mut decoded = PacketValues::default();
     assert!(decoded.decode_packet(100, &group));
     for id in 7..=58u8 {
-        let expected = values.get(id).map(|v| match (packet_size(id), packet_is_signed(id)) {
-            (Some(1), false) => v & 0xFF,
-            (Some(2), false) => v & 0xFFFF,
-            _ => v,
-        });
+        let expected = values
+            .get(id)
+            .map(|v| match (packet_size(id), packet_is_signed(id)) {
+                (Some(1), false) => v & 0xFF,
+                (Some(2), false) => v & 0xFFFF,
+                _ => v,
+            });
         assert_eq!(decoded.get(id), expected, "packet {id}");
     }
 }
