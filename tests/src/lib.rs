@@ -90,7 +90,7 @@ impl Harness {
         command.env("RECKON_PREFIX", &self.prefix);
         command.env(
             "RUST_LOG",
-            std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
+            std::env::var("RECKON_TEST_LOG").unwrap_or_else(|_| "warn".into()),
         );
         command.current_dir(&self.dir);
         command
@@ -146,6 +146,26 @@ impl Harness {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
+    }
+
+    /// An iceoryx2 node of this test's prefix, for publishing and subscribing from the test.
+    pub fn node(&self, name: &str) -> reckon_kit::IpcNode {
+        let prefix = reckon_kit::Prefix::new(&self.prefix).expect("prefix");
+        reckon_kit::IpcNode::new(&prefix, name).expect("node")
+    }
+
+    /// Starts the simulator on a pty in this test's dir and waits for its banner; returns its
+    /// pid, its stdout lines and the port path.
+    pub fn start_sim(&self, extra: &[&str]) -> (u32, Lines, String) {
+        let link = self.dir.join("create2").display().to_string();
+        let mut sim = self.command("reckon-sim");
+        sim.args(["--link", &link]).args(extra);
+        let (pid, lines) = self.spawn_with_stdout(sim);
+        let banner = lines
+            .next_line(Duration::from_secs(10))
+            .expect("simulator banner");
+        assert!(banner.contains(&link), "{banner}");
+        (pid, lines, link)
     }
 
     /// Names of this prefix's files in `/dev/shm`.

@@ -1,22 +1,9 @@
 //! The simulator against two Python clients someone else wrote (pycreate2 and yarc, from PyPI):
 //! they must find it indistinguishable from a robot for what they do.
 
-use reckon_tests::{Harness, Lines};
+use reckon_tests::Harness;
 use std::process::Command;
 use std::time::Duration;
-
-/// Starts the simulator and waits for the line that names its port.
-pub fn start_sim(harness: &Harness, extra: &[&str]) -> (u32, Lines, String) {
-    let link = harness.dir.join("create2").display().to_string();
-    let mut sim = harness.command("reckon-sim");
-    sim.args(["--link", &link]).args(extra);
-    let (pid, lines) = harness.spawn_with_stdout(sim);
-    let banner = lines
-        .next_line(Duration::from_secs(10))
-        .expect("simulator banner");
-    assert!(banner.contains(&link), "{banner}");
-    (pid, lines, link)
-}
 
 fn python() -> Command {
     let python = std::env::var("RECKON_PYTHON").unwrap_or_else(|_| {
@@ -49,7 +36,7 @@ fn truth(harness: &Harness) -> serde_json::Value {
 #[test]
 fn pycreate2_drives_the_simulator_and_reads_the_predicted_encoder_counts() {
     let harness = Harness::new("pycreate2", Duration::from_secs(90));
-    let (_sim, _lines, link) = start_sim(&harness, &[]);
+    let (_sim, _lines, link) = harness.start_sim(&[]);
     let mut client = python();
     client.arg(client_script("pycreate2_client.py")).arg(&link);
     let output = harness.run(client);
@@ -99,7 +86,7 @@ fn pycreate2_drives_the_simulator_and_reads_the_predicted_encoder_counts() {
 #[test]
 fn yarc_streams_100_clean_frames_at_15_ms_and_queries_a_list() {
     let harness = Harness::new("yarc", Duration::from_secs(90));
-    let (_sim, _lines, link) = start_sim(&harness, &[]);
+    let (_sim, _lines, link) = harness.start_sim(&[]);
     let mut client = python();
     client.arg(client_script("yarc_client.py")).arg(&link);
     let output = harness.run(client);

@@ -1,1 +1,142 @@
+//! The driver's decisions, pure: which wheel speeds to send given the commands seen, the
+//! dead-man timer, the commands' own validity and the robot's wheel-drop state.
 
+use reckon_ipc_types::WheelSpeedCommand;
+
+/// Why the wheels are driven as they are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DriveReason {
+    /// Following a valid command.
+    Commanded,
+    /// No command was ever received.
+    NoCommand,
+    /// No command within the dead-man timeout.
+    DeadMan,
+    /// The last command's `valid_until_ns` has passed.
+    Expired,
+    /// A wheel has dropped: stopped until the wheels are down and a new command arrives.
+    WheelDrop,
+}
+
+/// The dead-man timer and command arbitration.
+#[derive(Debug, Clone)]
+pub struct DriveArbiter {
+    dead_man_ns: u64,
+    last: Option<(WheelSpeedCommand, u64)>,
+    wheel_dropped: bool,
+}
+
+impl DriveArbiter {
+    /// An arbiter that stops the wheels `dead_man_ns` after the last command.
+    pub fn new(dead_man_ns: u64) -> Self {
+        Self {
+            dead_man_ns,
+            last: None,
+            wheel_dropped: false,
+        }
+    }
+
+    /// A command arrived at `now_ns`.
+    pub fn on_command(&mut self, command: &WheelSpeedCommand, now_ns: u64) {
+        self.last = Some((*command, now_ns));
+    }
+
+    /// The robot reported its wheel-drop state. A drop forgets the last command, so the robot
+    /// stays stopped until a new command arrives after the wheels are back down.
+    pub fn on_wheel_drop(&mut self, dropped: bool) {
+        if dropped && !self.wheel_dropped {
+            self.last = None;
+        }
+        self.wheel_dropped = dropped;
+    }
+
+    /// The wheel speeds (left, right) to send at `now_ns`, and why.
+    pub fn wheel_speeds(&self, now_ns: u64) -> (i16, i16, DriveReason) {
+        if self.wheel_dropped {
+            return (0, 0, DriveReason::WheelDrop);
+        }
+        let Some((command, received_ns)) = self.last else {
+            return (0, 0, DriveReason::NoCommand);
+        };
+        if now_ns.saturating_sub(received_ns) > self.dead_man_ns {
+            return (0, 0, DriveReason::DeadMan);
+        }
+        if command.valid_until_ns != 0 && now_ns > command.valid_until_ns {
+            return (0, 0, DriveReason::Expired);
+        }
+        (
+            crate::oi::clamp_speed(command.left_mm_s),
+            crate::oi::clamp_speed(command.right_mm_s),
+            DriveReason::Commanded,
+        )
+    }
+
+    /// When the current command stops being followed (dead-man or validity), if it is.
+    pub fn next_deadline_ns(&self) -> Option<u64> {
+        let (command, received_ns) = self.last?;
+        let dead_man = received_ns + self.dead_man_ns;
+        Some(if command.valid_until_ns != 0 {
+            dead_man.min(command.valid_until_ns)
+        } else {
+            dead_man
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn command(left: i16, right: i16, valid_until_ns: u64) -> WheelSpeedCommand {
+        WheelSpeedCommand {
+            left_mm_s: left,
+            right_mm_s: right,
+            valid_until_ns,
+            ..Default::default()
+        }
+    }
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn stops_when_commands_stop_for_the_dead_man_timeout() {
+        let mut arbiter = DriveArbiter::new(250 * MS);
+        assert_eq!(arbiter.wheel_speeds(0).2, DriveReason::NoCommand);
+        arbiter.on_command(&command(100, 120, 0), 1000 * MS);
+        assert_eq!(
+            arbiter.wheel_speeds(1200 * MS),
+            (100, 120, DriveReason::Commanded)
+        );
+        assert_eq!(
+            arbiter.wheel_speeds(1251 * MS),
+            (0, 0, DriveReason::DeadMan)
+        );
+        assert_eq!(arbiter.next_deadline_ns(), Some(1250 * MS));
+    }
+
+    #[test]
+    fn honours_the_commands_own_validity_and_clamps() {
+        let mut arbiter = DriveArbiter::new(250 * MS);
+        arbiter.on_command(&command(900, -900, 1100 * MS), 1000 * MS);
+        assert_eq!(
+            arbiter.wheel_speeds(1050 * MS),
+            (500, -500, DriveReason::Commanded)
+        );
+        assert_eq!(arbiter.wheel_speeds(1101 * MS).2, DriveReason::Expired);
+    }
+
+    #[test]
+    fn a_wheel_drop_stops_until_a_new_command_after_it() {
+        let mut arbiter = DriveArbiter::new(250 * MS);
+        arbiter.on_command(&command(100, 100, 0), 0);
+        arbiter.on_wheel_drop(true);
+        assert_eq!(arbiter.wheel_speeds(MS).2, DriveReason::WheelDrop);
+        arbiter.on_wheel_drop(false);
+        assert_eq!(arbiter.wheel_speeds(2 * MS).2, DriveReason::NoCommand);
+        arbiter.on_command(&command(50, 50, 0), 3 * MS);
+        assert_eq!(
+            arbiter.wheel_speeds(4 * MS),
+            (50, 50, DriveReason::Commanded)
+        );
+    }
+}

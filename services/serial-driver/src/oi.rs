@@ -470,10 +470,8 @@ impl StreamDecoder {
                 }
                 Check::NeedMore => break,
                 Check::Bad { candidate } => {
-                    if candidate {
-                        self.stats.bad_frames += 1;
-                        self.in_garbage = true;
-                    } else if !self.in_garbage {
+                    // A rejected frame candidate counts once; a run of garbage counts once.
+                    if candidate || !self.in_garbage {
                         self.stats.bad_frames += 1;
                         self.in_garbage = true;
                     }
@@ -563,6 +561,8 @@ impl Default for StreamDecoder {
     }
 }
 
+// Frame is large, but it lives on the stack of one call and is moved out at once.
+#[allow(clippy::large_enum_variant)]
 enum Check {
     Frame(usize, PacketValues),
     NeedMore,

@@ -232,17 +232,18 @@ fn run(args: &Args) -> anyhow::Result<()> {
                 next_tick_ns,
                 &mut outbox,
             );
-            if let Some((_, seconds)) = scenario {
-                if !scenario_done && world.time_ns as f64 * 1e-9 >= seconds {
-                    world.command(0.0, 0.0);
-                    scenario_done = true;
-                    tracing::info!(
-                        x_m = world.x_m,
-                        y_m = world.y_m,
-                        distance_m = world.odometer_mm / 1000.0,
-                        "Table I run finished"
-                    );
-                }
+            if let Some((_, seconds)) = scenario
+                && !scenario_done
+                && world.time_ns as f64 * 1e-9 >= seconds
+            {
+                world.command(0.0, 0.0);
+                scenario_done = true;
+                tracing::info!(
+                    x_m = world.x_m,
+                    y_m = world.y_m,
+                    distance_m = world.odometer_mm / 1000.0,
+                    "Table I run finished"
+                );
             }
             let truth = SimTruth {
                 x_m: world.x_m,
