@@ -571,7 +571,8 @@ enum Check {
 
 /// The packets the serial driver streams: everything a `Create2Sensors` sample carries.
 /// 7 bumps, 9–12 cliffs, 21 charging, 22–26 battery, 35 mode, 39–42 requested, 43–44
-/// encoders, 45 light bumper, 54–55 wheel currents, 58 stasis: 67 bytes, well under 172.
+/// encoders, 45 light bumper, 54–55 wheel currents, 58 stasis: a 56-byte body (59-byte
+/// frame), well under the 172 bytes that fit in 15 ms at 115200 baud.
 pub const DRIVER_STREAM_IDS: &[u8] = &[
     7, 9, 10, 11, 12, 21, 22, 23, 24, 25, 26, 35, 39, 40, 41, 42, 43, 44, 45, 54, 55, 58,
 ];

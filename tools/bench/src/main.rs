@@ -1,0 +1,89 @@
+//! `reckon-bench`: reckon's benchmarks. Each prints a Markdown section; `all` writes
+//! BENCHMARKS.md with the machine, the method and every figure.
+
+mod serial;
+mod stats;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+/// Run reckon's benchmarks (build with --release first: they start the real binaries).
+///
+/// Example: cargo run --release -p reckon-bench -- all --write BENCHMARKS.md
+#[derive(Debug, Parser)]
+#[command(name = "reckon-bench")]
+struct Args {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// OI stream decoder throughput.
+    Decoder,
+    /// Serial driver latency: frame's last byte on the pty → published sample.
+    SerialLatency {
+        /// Frames to time.
+        #[arg(long, default_value_t = 2000)]
+        frames: u32,
+    },
+    /// Every benchmark; writes the Markdown report.
+    All {
+        /// Where to write the report.
+        #[arg(long, default_value = "BENCHMARKS.md")]
+        write: PathBuf,
+    },
+}
+
+fn bin_dir() -> PathBuf {
+    std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent().map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from("target/release"))
+}
+
+fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|text| {
+            text.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(0);
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
+    format!("{cpu}, {cores} cores, Linux {}", kernel.trim())
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    match args.command {
+        Command::Decoder => println!("{}", serial::decoder_throughput()),
+        Command::SerialLatency { frames } => {
+            println!("{}", serial::driver_latency(&bin_dir(), frames)?)
+        }
+        Command::All { write } => {
+            eprintln!("[1/2] decoder throughput");
+            let decoder = serial::decoder_throughput();
+            eprintln!("[2/2] serial driver latency");
+            let latency = serial::driver_latency(&bin_dir(), 2000)?;
+            let report = format!(
+                "# reckon benchmarks\n\nWritten by `cargo run --release -p reckon-bench -- all` on {}. \
+Machine: {}. These machines are shared and noisy: figures vary between runs; tests never assert them.\n\n\
+## OI stream decoder throughput\n\nThe driver's 22-packet stream frame (59 bytes), decoded in 64-byte reads by \
+`StreamDecoder::expecting`, for 2 s per input.\n\n{decoder}\n\n\
+## Serial driver latency\n\nThe benchmark plays the robot on a pty: it writes a stream frame, waits 0.3 ms, \
+stamps CLOCK_MONOTONIC and writes the frame's last byte; `reckon-serial-driver` decodes it and publishes \
+`create2/sensors`; the benchmark's WaitSet wakes on the sample. Frames every 5 ms.\n\n{latency}\n",
+                reckon_kit::clock::realtime_ns() / 1_000_000_000,
+                machine()
+            );
+            std::fs::write(&write, report)?;
+            eprintln!("wrote {}", write.display());
+        }
+    }
+    Ok(())
+}
