@@ -23,10 +23,13 @@ impl HeartbeatPublisher {
             service: FixedText::new(service_name),
             ..Heartbeat::default()
         };
-        Ok(Self {
+        let mut heartbeat = Self {
             publisher,
             template,
-        })
+        };
+        // The first beat at once: the daemon takes it as "ready" and times restarts by it.
+        heartbeat.beat(reckon_ipc_types::heartbeat_state::STARTING)?;
+        Ok(heartbeat)
     }
 
     /// Publishes one beat in `state` (see `heartbeat_state`).

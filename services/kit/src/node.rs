@@ -81,6 +81,7 @@ impl IpcNode {
     /// WaitSets of this node report SIGTERM/SIGINT as a termination request, which the
     /// service loop turns into a clean stop.
     pub fn new(prefix: &Prefix, name: &str) -> anyhow::Result<Self> {
+        tracing::debug!("creating node {name}");
         let config = prefix.iceoryx2_config()?;
         let node_name = NodeName::new(name)
             .map_err(|error| anyhow::anyhow!("node name {name:?}: {error:?}"))?;

@@ -65,6 +65,7 @@ fn with_retries<R, E: core::fmt::Debug>(
                 if !transient {
                     return Err(anyhow!("{what}: {text}"));
                 }
+                tracing::debug!("{what}: transient failure {text}, retrying");
                 last = Some(text);
                 std::thread::sleep(Duration::from_millis(5 + 5 * round));
             }

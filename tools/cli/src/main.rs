@@ -1,6 +1,7 @@
 //! `reckon`: the command-line tool of the reckon robot runtime.
 
 mod inspect;
+mod stack;
 
 use clap::{Parser, Subcommand};
 use reckon_kit::CommonArgs;
@@ -32,6 +33,34 @@ enum Command {
     ///
     /// Example: reckon pub control/setpoint '{"mode":1,"yaw_rad":0.5,"speed_mm_s":100}' --rate 10
     Pub(inspect::PubArgs),
+    /// Run the stack under the daemon in the foreground (the simulator stack by default).
+    ///
+    /// Example: reckon up            (Ctrl-C stops everything)
+    Up(stack::UpArgs),
+    /// Show every supervised service: state, pid, uptime, restarts, restart latency.
+    ///
+    /// Example: reckon status --json
+    Status(stack::StatusArgs),
+    /// Start a stopped or failed service (also ends a safe stop it caused).
+    ///
+    /// Example: reckon start heading-controller
+    Start(stack::ServiceArgs),
+    /// Stop a service; it stays stopped until `reckon start`.
+    ///
+    /// Example: reckon stop logger
+    Stop(stack::ServiceArgs),
+    /// Stop and start a service.
+    ///
+    /// Example: reckon restart odometry
+    Restart(stack::ServiceArgs),
+    /// Inject a fault into the running stack (processes through the daemon, links and
+    /// sensors through the simulator); every injection is written to daemon/events.
+    #[command(subcommand)]
+    Fault(stack::FaultCommand),
+    /// Stop every service and the daemon.
+    ///
+    /// Example: reckon down
+    Down,
 }
 
 fn main() {
@@ -41,6 +70,13 @@ fn main() {
         Command::List(args) => inspect::list(&prefix, &args),
         Command::Echo(args) => inspect::echo(&prefix, &args),
         Command::Pub(args) => inspect::publish(&prefix, &args),
+        Command::Up(args) => stack::up(&prefix, &args),
+        Command::Status(args) => stack::status(&prefix, &args),
+        Command::Start(args) => stack::start(&prefix, &args),
+        Command::Stop(args) => stack::stop(&prefix, &args),
+        Command::Restart(args) => stack::restart(&prefix, &args),
+        Command::Fault(command) => stack::fault(&prefix, &command),
+        Command::Down => stack::down(&prefix),
     });
     if let Err(error) = result {
         eprintln!("reckon: {error:#}");

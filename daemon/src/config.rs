@@ -1,0 +1,364 @@
+//! The daemon's configuration: services, restart policy, escalation. Validated before anything
+//! starts; every error names the file, the line and the key.
+
+use reckon_kit::config::{ConfigError, Loaded};
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The configuration shipped for the simulator (`config/sim.toml`), used when none is given.
+pub const EMBEDDED_SIM_CONFIG: &str = include_str!("../../config/sim.toml");
+
+/// When a service that ended is started again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// Always (even after a clean exit).
+    Always,
+    /// Only after a failure: non-zero exit, a signal, or a hang.
+    OnFailure,
+    /// Never.
+    Never,
+}
+
+/// What happens when a service gives up (exceeds its restart intensity).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Escalation {
+    /// Command the robot to zero speed and keep it stopped until an operator restarts.
+    SafeStop,
+    /// Stop the whole stack and end the daemon.
+    Shutdown,
+    /// Only report it.
+    None,
+}
+
+/// One supervised service, as written in the file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServiceConfig {
+    /// Program: a reckon binary name (looked up next to the daemon first), or a path.
+    pub command: String,
+    /// Arguments; `{prefix}` and `{run_dir}` are replaced.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// Extra environment.
+    #[serde(default)]
+    pub env: BTreeMap<String, String>,
+    /// Services that must be ready before this one starts.
+    #[serde(default)]
+    pub depends_on: Vec<String>,
+    /// Restart policy.
+    #[serde(default = "default_restart")]
+    pub restart: RestartPolicy,
+    /// First restart delay [ms].
+    #[serde(default = "default_backoff_initial_ms")]
+    pub backoff_initial_ms: u64,
+    /// Largest restart delay [ms].
+    #[serde(default = "default_backoff_max_ms")]
+    pub backoff_max_ms: u64,
+    /// Random spread of each delay, as a fraction (0.2 = ±20%).
+    #[serde(default = "default_backoff_jitter")]
+    pub backoff_jitter: f64,
+    /// Restarts allowed within `period_s` before the service is marked failed.
+    #[serde(default = "default_max_restarts")]
+    pub max_restarts: u32,
+    /// The restart-intensity window [s].
+    #[serde(default = "default_period_s")]
+    pub period_s: f64,
+    /// After running this long, the backoff starts again from its initial value [s].
+    #[serde(default = "default_stable_after_s")]
+    pub stable_after_s: f64,
+    /// The first heartbeat must come within this [ms].
+    #[serde(default = "default_ready_timeout_ms")]
+    pub ready_timeout_ms: u64,
+    /// No heartbeat for this long means hung: SIGKILL and restart [ms].
+    #[serde(default = "default_heartbeat_timeout_ms")]
+    pub heartbeat_timeout_ms: u64,
+    /// After SIGTERM, SIGKILL when still alive after this long [ms].
+    #[serde(default = "default_stop_timeout_ms")]
+    pub stop_timeout_ms: u64,
+    /// What to do when it fails for good; default: safe stop for the services that move the
+    /// robot (serial-driver, odometry, heading-controller), none for the others.
+    pub escalation: Option<Escalation>,
+}
+
+fn default_restart() -> RestartPolicy {
+    RestartPolicy::Always
+}
+fn default_backoff_initial_ms() -> u64 {
+    100
+}
+fn default_backoff_max_ms() -> u64 {
+    5000
+}
+fn default_backoff_jitter() -> f64 {
+    0.2
+}
+fn default_max_restarts() -> u32 {
+    5
+}
+fn default_period_s() -> f64 {
+    30.0
+}
+fn default_stable_after_s() -> f64 {
+    10.0
+}
+fn default_ready_timeout_ms() -> u64 {
+    5000
+}
+fn default_heartbeat_timeout_ms() -> u64 {
+    1000
+}
+fn default_stop_timeout_ms() -> u64 {
+    2000
+}
+
+/// The whole file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaemonConfig {
+    /// iceoryx2 prefix (the `--prefix` flag and RECKON_PREFIX override it).
+    pub prefix: Option<String>,
+    /// Where the daemon writes its log; relative paths are relative to the config file.
+    #[serde(default = "default_log_dir")]
+    pub log_dir: PathBuf,
+    /// Services by name.
+    pub services: BTreeMap<String, ServiceConfig>,
+}
+
+fn default_log_dir() -> PathBuf {
+    PathBuf::from("log")
+}
+
+/// Services whose failure leaves the robot uncontrolled: they escalate to a safe stop.
+pub const MOTION_SERVICES: &[&str] = &["serial-driver", "odometry", "heading-controller"];
+
+impl ServiceConfig {
+    /// The escalation that applies.
+    pub fn effective_escalation(&self, name: &str) -> Escalation {
+        self.escalation
+            .unwrap_or(if MOTION_SERVICES.contains(&name) {
+                Escalation::SafeStop
+            } else {
+                Escalation::None
+            })
+    }
+}
+
+/// A validated configuration, with services in start order.
+#[derive(Debug, Clone)]
+pub struct Validated {
+    /// The parsed file.
+    pub config: DaemonConfig,
+    /// Service names in dependency order (dependencies first).
+    pub start_order: Vec<String>,
+    /// The file (or `<embedded sim.toml>`).
+    pub path: PathBuf,
+}
+
+/// Loads and validates `path`, or the embedded sim configuration when `None`.
+pub fn load(path: Option<&Path>) -> Result<Validated, ConfigError> {
+    let loaded: Loaded<DaemonConfig> = match path {
+        Some(path) => reckon_kit::config::load(path)?,
+        None => {
+            let path = PathBuf::from("<embedded config/sim.toml>");
+            let value = reckon_kit::config::parse(&path, EMBEDDED_SIM_CONFIG)?;
+            Loaded {
+                value,
+                path,
+                text: EMBEDDED_SIM_CONFIG.to_string(),
+            }
+        }
+    };
+    validate(loaded)
+}
+
+/// Checks values, names and dependencies.
+pub fn validate(loaded: Loaded<DaemonConfig>) -> Result<Validated, ConfigError> {
+    let config = &loaded.value;
+    if config.services.is_empty() {
+        return Err(loaded.reject("services", "no services configured"));
+    }
+    if config.services.len() > reckon_ipc_types::MAX_SERVICES {
+        return Err(loaded.reject(
+            "services",
+            format!(
+                "{} services; at most {} are supported",
+                config.services.len(),
+                reckon_ipc_types::MAX_SERVICES
+            ),
+        ));
+    }
+    if let Some(prefix) = &config.prefix
+        && let Err(error) = reckon_kit::Prefix::new(prefix)
+    {
+        return Err(loaded.reject("prefix", error.to_string()));
+    }
+    for (name, service) in &config.services {
+        let key = |field: &str| format!("services.{name}.{field}");
+        if name.is_empty()
+            || name.len() > 32
+            || !name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(loaded.reject(
+                &format!("services.{name}"),
+                "service names have 1 to 32 letters, digits, '-' or '_'",
+            ));
+        }
+        if service.command.trim().is_empty() {
+            return Err(loaded.reject(&key("command"), "empty command"));
+        }
+        if service.backoff_initial_ms > service.backoff_max_ms {
+            return Err(loaded.reject(&key("backoff_initial_ms"), "larger than backoff_max_ms"));
+        }
+        if !(0.0..=1.0).contains(&service.backoff_jitter) {
+            return Err(loaded.reject(&key("backoff_jitter"), "must be between 0 and 1"));
+        }
+        if !(service.period_s > 0.0) {
+            return Err(loaded.reject(&key("period_s"), "must be positive"));
+        }
+        for (field, value) in [
+            ("ready_timeout_ms", service.ready_timeout_ms),
+            ("heartbeat_timeout_ms", service.heartbeat_timeout_ms),
+            ("stop_timeout_ms", service.stop_timeout_ms),
+        ] {
+            if value == 0 {
+                return Err(loaded.reject(&key(field), "must be positive"));
+            }
+        }
+        for dependency in &service.depends_on {
+            if !config.services.contains_key(dependency) {
+                return Err(loaded.reject(
+                    &key("depends_on"),
+                    format!("unknown service {dependency:?}"),
+                ));
+            }
+            if dependency == name {
+                return Err(loaded.reject(&key("depends_on"), "a service cannot depend on itself"));
+            }
+        }
+    }
+    let start_order = topological_order(config).map_err(|cycle| {
+        loaded.reject(
+            &format!("services.{}.depends_on", cycle[0]),
+            format!("dependency cycle: {}", cycle.join(" -> ")),
+        )
+    })?;
+    Ok(Validated {
+        start_order,
+        path: loaded.path.clone(),
+        config: loaded.value,
+    })
+}
+
+/// Dependencies first; on a cycle, the services on it.
+fn topological_order(config: &DaemonConfig) -> Result<Vec<String>, Vec<String>> {
+    #[derive(Clone, Copy, PartialEq)]
+    enum Mark {
+        New,
+        Visiting,
+        Done,
+    }
+    fn visit(
+        name: &str,
+        config: &DaemonConfig,
+        marks: &mut BTreeMap<String, Mark>,
+        stack: &mut Vec<String>,
+        order: &mut Vec<String>,
+    ) -> Result<(), Vec<String>> {
+        match marks.get(name).copied().unwrap_or(Mark::New) {
+            Mark::Done => return Ok(()),
+            Mark::Visiting => {
+                let start = stack.iter().position(|s| s == name).unwrap_or(0);
+                let mut cycle = stack[start..].to_vec();
+                cycle.push(name.to_string());
+                return Err(cycle);
+            }
+            Mark::New => {}
+        }
+        marks.insert(name.to_string(), Mark::Visiting);
+        stack.push(name.to_string());
+        for dependency in &config.services[name].depends_on {
+            visit(dependency, config, marks, stack, order)?;
+        }
+        stack.pop();
+        marks.insert(name.to_string(), Mark::Done);
+        order.push(name.to_string());
+        Ok(())
+    }
+    let mut marks = BTreeMap::new();
+    let mut order = Vec::new();
+    for name in config.services.keys() {
+        visit(name, config, &mut marks, &mut Vec::new(), &mut order)?;
+    }
+    Ok(order)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check(text: &str) -> Result<Validated, String> {
+        let path = Path::new("test.toml");
+        let value =
+            reckon_kit::config::parse::<DaemonConfig>(path, text).map_err(|e| e.to_string())?;
+        validate(Loaded {
+            value,
+            path: path.to_path_buf(),
+            text: text.to_string(),
+        })
+        .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn the_shipped_configs_are_valid() {
+        let sim = check(EMBEDDED_SIM_CONFIG).unwrap();
+        assert_eq!(
+            sim.start_order.first().map(String::as_str),
+            Some("simulator")
+        );
+        check(include_str!("../../config/robot.toml")).unwrap();
+    }
+
+    #[test]
+    fn orders_services_by_dependency() {
+        let text =
+            "[services.b]\ncommand = \"x\"\ndepends_on = [\"a\"]\n[services.a]\ncommand = \"y\"\n";
+        assert_eq!(check(text).unwrap().start_order, ["a", "b"]);
+    }
+
+    #[test]
+    fn reports_a_dependency_cycle_with_its_line() {
+        let text = "[services.a]\ncommand = \"x\"\ndepends_on = [\"b\"]\n[services.b]\ncommand = \"y\"\ndepends_on = [\"a\"]\n";
+        let error = check(text).unwrap_err();
+        assert!(error.starts_with("test.toml:3:"), "{error}");
+        assert!(error.contains("dependency cycle: a -> b -> a"), "{error}");
+    }
+
+    #[test]
+    fn reports_unknown_keys_bad_values_and_unknown_dependencies() {
+        let error = check("[services.a]\ncommand = \"x\"\nrestrat = \"always\"\n").unwrap_err();
+        assert!(
+            error.starts_with("test.toml:3:") && error.contains("services.a.restrat"),
+            "{error}"
+        );
+        let error = check("[services.a]\ncommand = \"x\"\nrestart = \"sometimes\"\n").unwrap_err();
+        assert!(
+            error.starts_with("test.toml:3:") && error.contains("services.a.restart"),
+            "{error}"
+        );
+        let error = check("[services.a]\ncommand = \"x\"\ndepends_on = [\"ghost\"]\n").unwrap_err();
+        assert!(
+            error.contains("test.toml:3") && error.contains("unknown service \"ghost\""),
+            "{error}"
+        );
+        let error = check("[services.a]\ncommand = \"x\"\nbackoff_jitter = 3.0\n").unwrap_err();
+        assert!(
+            error.contains("test.toml:3") && error.contains("backoff_jitter"),
+            "{error}"
+        );
+    }
+}

@@ -1,0 +1,129 @@
+//! `reckond`: runs the reckon stack in the foreground and supervises it.
+
+use anyhow::Context;
+use clap::Parser;
+use reckon_kit::CommonArgs;
+use reckond::supervisor::{ChildSignals, LogSink, Options, SdNotify, Supervisor};
+use std::io::{Read, Seek, Write};
+use std::path::{Path, PathBuf};
+
+/// reckond: start, watch, restart and stop reckon's services.
+///
+/// Without CONFIG it runs the whole stack on the simulator (the embedded config/sim.toml).
+/// Example: reckond config/robot.toml --prefix robot1_
+#[derive(Debug, Parser)]
+#[command(name = "reckond", version)]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Configuration file (TOML); default: the simulator stack.
+    config: Option<PathBuf>,
+    /// Validate the configuration and exit.
+    #[arg(long)]
+    check: bool,
+}
+
+fn main() {
+    // SIGCHLD must be blocked before any thread exists, so only the signalfd receives it.
+    let child_signals = match ChildSignals::new() {
+        Ok(signals) => signals,
+        Err(error) => {
+            eprintln!("reckond: cannot watch child processes: {error:#}");
+            std::process::exit(1);
+        }
+    };
+    reckon_kit::logging::init();
+    let args = Args::parse();
+    let config = match reckond::config::load(args.config.as_deref()) {
+        Ok(config) => config,
+        Err(error) => {
+            eprintln!("reckond: {error}");
+            eprintln!("reckond: nothing was started");
+            std::process::exit(2);
+        }
+    };
+    if args.check {
+        println!(
+            "{}: ok ({} services: {})",
+            config.path.display(),
+            config.start_order.len(),
+            config.start_order.join(", ")
+        );
+        return;
+    }
+    if let Err(error) = run(args, config, child_signals) {
+        eprintln!("reckond: {error:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(
+    args: Args,
+    config: reckond::config::Validated,
+    child_signals: ChildSignals,
+) -> anyhow::Result<()> {
+    let explicit_prefix = std::env::var_os("RECKON_PREFIX").is_some()
+        || std::env::args().any(|a| a.starts_with("--prefix"));
+    let prefix = match (&config.config.prefix, explicit_prefix) {
+        (Some(prefix), false) => reckon_kit::Prefix::new(prefix)?,
+        _ => args.common.prefix()?,
+    };
+    let run_dir = PathBuf::from(format!("/tmp/reckon-{}", prefix.as_str()));
+    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    let _lock = lock(&run_dir, prefix.as_str())?;
+    let base = config
+        .path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty() && p.exists())
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."));
+    let log_dir = if config.config.log_dir.is_absolute() {
+        config.config.log_dir.clone()
+    } else {
+        base.join(&config.config.log_dir)
+    };
+    let log = LogSink::open(&log_dir.join(format!("reckond-{}.log", prefix.as_str())));
+    let bin_dir = std::env::current_exe()?
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    let options = Options {
+        config,
+        prefix,
+        bin_dir,
+        run_dir,
+        log,
+        notify: SdNotify::from_env(),
+    };
+    Supervisor::new(options)?.run(child_signals)
+}
+
+/// One daemon per prefix: an exclusive lock on `run_dir/reckond.lock` holding the pid.
+fn lock(run_dir: &Path, prefix: &str) -> anyhow::Result<nix::fcntl::Flock<std::fs::File>> {
+    let path = run_dir.join("reckond.lock");
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .read(true)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    match nix::fcntl::Flock::lock(file, nix::fcntl::FlockArg::LockExclusiveNonblock) {
+        Ok(mut locked) => {
+            locked.set_len(0)?;
+            locked.rewind()?;
+            write!(locked, "{}", std::process::id())?;
+            locked.flush()?;
+            Ok(locked)
+        }
+        Err((mut file, _)) => {
+            let mut holder = String::new();
+            let _ = file.read_to_string(&mut holder);
+            anyhow::bail!(
+                "another reckond (pid {}) already runs under prefix {prefix:?} ({})",
+                holder.trim(),
+                path.display()
+            )
+        }
+    }
+}
