@@ -217,7 +217,7 @@ pub fn validate(loaded: Loaded<DaemonConfig>) -> Result<Validated, ConfigError> 
         if !(0.0..=1.0).contains(&service.backoff_jitter) {
             return Err(loaded.reject(&key("backoff_jitter"), "must be between 0 and 1"));
         }
-        if !(service.period_s > 0.0) {
+        if service.period_s.is_nan() || service.period_s <= 0.0 {
             return Err(loaded.reject(&key("period_s"), "must be positive"));
         }
         for (field, value) in [

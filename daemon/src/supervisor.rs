@@ -235,14 +235,13 @@ impl Supervisor {
         (self.rng_state >> 11) as f64 / (1u64 << 53) as f64
     }
 
+    /// Publishes an event; `figures` are (pid, code, value) as in `DaemonEvent`.
     fn event(
         &mut self,
         kind: u8,
         level: u8,
         service: Option<usize>,
-        pid: u32,
-        code: i32,
-        value: u64,
+        (pid, code, value): (u32, i32, u64),
         message: &str,
     ) {
         let name = service
@@ -341,9 +340,7 @@ impl Supervisor {
                     event_kind::SPAWNED,
                     log_level::INFO,
                     Some(index),
-                    pid,
-                    0,
-                    0,
+                    (pid, 0, 0),
                     &format!("started {} {}", program.display(), args.join(" ")),
                 );
             }
@@ -353,9 +350,7 @@ impl Supervisor {
                     event_kind::EXITED,
                     log_level::ERROR,
                     Some(index),
-                    0,
-                    127,
-                    0,
+                    (0, 127, 0),
                     &message,
                 );
                 self.after_exit(index, ExitKind::Code(127), now, 0);
@@ -446,9 +441,11 @@ impl Supervisor {
                 event_kind::EXITED,
                 level,
                 Some(index),
-                pid,
-                status.code().unwrap_or(status.signal().unwrap_or(0)),
-                0,
+                (
+                    pid,
+                    status.code().unwrap_or(status.signal().unwrap_or(0)),
+                    0,
+                ),
                 &message,
             );
             // Clean the dead process's iceoryx2 resources before anything is restarted.
@@ -485,9 +482,7 @@ impl Supervisor {
                     event_kind::RESTARTING,
                     log_level::WARNING,
                     Some(index),
-                    0,
-                    restarts as i32,
-                    delay / MS,
+                    (0, restarts as i32, delay / MS),
                     &format!("restart {restarts} in {} ms", delay / MS),
                 );
             }
@@ -502,9 +497,7 @@ impl Supervisor {
                     event_kind::FAILED,
                     log_level::FATAL,
                     Some(index),
-                    0,
-                    0,
-                    0,
+                    (0, 0, 0),
                     &message,
                 );
                 self.escalate(index);
@@ -521,7 +514,7 @@ impl Supervisor {
             Escalation::SafeStop => {
                 self.safe_stop = true;
                 self.next_safe_stop_ns = 0;
-                self.event(event_kind::ESCALATED, log_level::FATAL, Some(index), 0, 0, 0, "safe stop: the robot is commanded to zero speed until an operator restarts the service");
+                self.event(event_kind::ESCALATED, log_level::FATAL, Some(index), (0, 0, 0), "safe stop: the robot is commanded to zero speed until an operator restarts the service");
                 self.publish_safe_stop(monotonic_ns());
             }
             Escalation::Shutdown => {
@@ -529,9 +522,7 @@ impl Supervisor {
                     event_kind::ESCALATED,
                     log_level::FATAL,
                     Some(index),
-                    0,
-                    0,
-                    0,
+                    (0, 0, 0),
                     "shutting the stack down",
                 );
                 self.shutdown = true;
@@ -572,9 +563,7 @@ impl Supervisor {
                         event_kind::READY,
                         log_level::INFO,
                         Some(index),
-                        pid,
-                        0,
-                        us,
+                        (pid, 0, us),
                         &format!("ready again; restart latency {:.1} ms", us as f64 / 1000.0),
                     );
                 }
@@ -582,9 +571,7 @@ impl Supervisor {
                     event_kind::READY,
                     log_level::INFO,
                     Some(index),
-                    pid,
-                    0,
-                    0,
+                    (pid, 0, 0),
                     "ready",
                 ),
             }
@@ -631,9 +618,7 @@ impl Supervisor {
                     event_kind::HUNG,
                     log_level::ERROR,
                     Some(index),
-                    pid,
-                    0,
-                    silent_ms,
+                    (pid, 0, silent_ms),
                     &message,
                 );
             }
@@ -711,9 +696,7 @@ impl Supervisor {
                 event_kind::COMMAND,
                 log_level::INFO,
                 None,
-                0,
-                0,
-                0,
+                (0, 0, 0),
                 "shutdown requested",
             );
             self.shutdown = true;
@@ -757,9 +740,7 @@ impl Supervisor {
                     event_kind::COMMAND,
                     log_level::INFO,
                     Some(index),
-                    pid,
-                    0,
-                    0,
+                    (pid, 0, 0),
                     if restart {
                         "restart requested"
                     } else {
@@ -789,9 +770,7 @@ impl Supervisor {
                     event_kind::COMMAND,
                     log_level::INFO,
                     Some(index),
-                    pid,
-                    0,
-                    0,
+                    (pid, 0, 0),
                     "stop requested",
                 );
                 reply(true, format!("{name}: stopping"))
@@ -808,9 +787,7 @@ impl Supervisor {
                     event_kind::FAULT_INJECTED,
                     log_level::WARNING,
                     Some(index),
-                    pid,
-                    request.signal,
-                    0,
+                    (pid, request.signal, 0),
                     &format!("fault: {signal} sent"),
                 );
                 reply(sent, format!("{name}: {signal} sent to pid {pid}"))
@@ -825,9 +802,7 @@ impl Supervisor {
                     event_kind::FAULT_INJECTED,
                     log_level::WARNING,
                     Some(index),
-                    pid,
-                    19,
-                    u64::from(request.duration_ms),
+                    (pid, 19, u64::from(request.duration_ms)),
                     &format!("fault: SIGSTOP for {} ms", request.duration_ms),
                 );
                 reply(
@@ -868,9 +843,7 @@ impl Supervisor {
             event_kind::INFO,
             log_level::INFO,
             None,
-            std::process::id(),
-            0,
-            0,
+            (std::process::id(), 0, 0),
             &format!(
                 "reckond up: {} services from {}",
                 self.services.len(),
@@ -925,9 +898,7 @@ impl Supervisor {
             event_kind::COMMAND,
             log_level::INFO,
             None,
-            0,
-            0,
-            0,
+            (0, 0, 0),
             "stopping every service",
         );
         let order: Vec<usize> = self.order.iter().rev().copied().collect();
@@ -972,9 +943,7 @@ impl Supervisor {
                 event_kind::EXITED,
                 log_level::INFO,
                 Some(index),
-                pid,
-                0,
-                0,
+                (pid, 0, 0),
                 &message,
             );
         }

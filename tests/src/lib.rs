@@ -168,6 +168,43 @@ impl Harness {
         (pid, lines, link)
     }
 
+    /// Writes a file into this test's dir and returns its path.
+    pub fn write_file(&self, name: &str, text: &str) -> PathBuf {
+        let path = self.dir.join(name);
+        std::fs::write(&path, text).expect("write test file");
+        path
+    }
+
+    /// Runs `reckon ARGS…` under this prefix; returns (success, stdout, stderr).
+    pub fn reckon(&self, args: &[&str]) -> (bool, String, String) {
+        let mut command = self.command("reckon");
+        command.args(args);
+        let output = self.run(command);
+        (
+            output.status.success(),
+            String::from_utf8_lossy(&output.stdout).to_string(),
+            String::from_utf8_lossy(&output.stderr).to_string(),
+        )
+    }
+
+    /// `reckon status --json` as JSON, or `None` while no daemon answers.
+    pub fn status(&self) -> Option<serde_json::Value> {
+        let (ok, stdout, _) = self.reckon(&["status", "--json"]);
+        if !ok {
+            return None;
+        }
+        serde_json::from_str(stdout.trim()).ok()
+    }
+
+    /// The status row of `service`, if the daemon answers.
+    pub fn service_status(&self, service: &str) -> Option<serde_json::Value> {
+        self.status()?["services"]
+            .as_array()?
+            .iter()
+            .find(|row| row["name"] == service)
+            .cloned()
+    }
+
     /// Names of this prefix's files in `/dev/shm`.
     pub fn shm_files(&self) -> Vec<String> {
         shm_files(&self.prefix)
@@ -183,6 +220,9 @@ impl Drop for Harness {
         }
         remove_shm(&self.prefix);
         let _ = std::fs::remove_dir_all(&self.dir);
+        // The daemon's run dir (pty link, lock) and the simulator's default link.
+        let _ = std::fs::remove_dir_all(format!("/tmp/reckon-{}", self.prefix));
+        let _ = std::fs::remove_file(format!("/tmp/reckon-{}create2", self.prefix));
         self.done.store(true, Ordering::Relaxed);
     }
 }

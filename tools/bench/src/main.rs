@@ -1,6 +1,7 @@
 //! `reckon-bench`: reckon's benchmarks. Each prints a Markdown section; `all` writes
 //! BENCHMARKS.md with the machine, the method and every figure.
 
+mod daemon;
 mod serial;
 mod stats;
 
@@ -26,6 +27,15 @@ enum Command {
         /// Frames to time.
         #[arg(long, default_value_t = 2000)]
         frames: u32,
+    },
+    /// reckond restart latency (SIGKILL → replacement ready) and idle CPU.
+    Restart {
+        /// Kills to time.
+        #[arg(long, default_value_t = 100)]
+        kills: usize,
+        /// Seconds of idle stack to measure CPU over.
+        #[arg(long, default_value_t = 10.0)]
+        idle_s: f64,
     },
     /// Every benchmark; writes the Markdown report.
     All {
@@ -65,11 +75,16 @@ fn main() -> anyhow::Result<()> {
         Command::SerialLatency { frames } => {
             println!("{}", serial::driver_latency(&bin_dir(), frames)?)
         }
+        Command::Restart { kills, idle_s } => {
+            println!("{}", daemon::restart_latency(&bin_dir(), kills, idle_s)?)
+        }
         Command::All { write } => {
-            eprintln!("[1/2] decoder throughput");
+            eprintln!("[1/3] decoder throughput");
             let decoder = serial::decoder_throughput();
-            eprintln!("[2/2] serial driver latency");
+            eprintln!("[2/3] serial driver latency");
             let latency = serial::driver_latency(&bin_dir(), 2000)?;
+            eprintln!("[3/3] restart latency (100 kills) and idle CPU");
+            let restart = daemon::restart_latency(&bin_dir(), 100, 10.0)?;
             let report = format!(
                 "# reckon benchmarks\n\nWritten by `cargo run --release -p reckon-bench -- all` on {}. \
 Machine: {}. These machines are shared and noisy: figures vary between runs; tests never assert them.\n\n\
@@ -77,7 +92,8 @@ Machine: {}. These machines are shared and noisy: figures vary between runs; tes
 `StreamDecoder::expecting`, for 2 s per input.\n\n{decoder}\n\n\
 ## Serial driver latency\n\nThe benchmark plays the robot on a pty: it writes a stream frame, waits 0.3 ms, \
 stamps CLOCK_MONOTONIC and writes the frame's last byte; `reckon-serial-driver` decodes it and publishes \
-`create2/sensors`; the benchmark's WaitSet wakes on the sample. Frames every 5 ms.\n\n{latency}\n",
+`create2/sensors`; the benchmark's WaitSet wakes on the sample. Frames every 5 ms.\n\n{latency}\n\n\
+## Supervision: restart latency and idle CPU\n\n{restart}\n",
                 reckon_kit::clock::realtime_ns() / 1_000_000_000,
                 machine()
             );

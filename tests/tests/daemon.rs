@@ -1,0 +1,243 @@
+//! reckond supervising the real services on the simulator: restarts after SIGKILL and SIGSTOP,
+//! a crash loop that fails and escalates, the daemon's own death, and bad configurations.
+
+use reckon_ipc_types::{WheelSpeedCommand, registry};
+use reckon_kit::TopicSubscriber;
+use reckon_kit::topic::SubscriberOptions;
+use reckon_tests::{Harness, wait_until};
+use std::time::Duration;
+
+fn stack_config(harness: &Harness, extra: &str) -> std::path::PathBuf {
+    let text = format!(
+        r#"log_dir = "{dir}/log"
+
+[services.simulator]
+command = "reckon-sim"
+args = ["--link", "{{run_dir}}/create2"]
+backoff_initial_ms = 0
+backoff_max_ms = 0
+backoff_jitter = 0.0
+heartbeat_timeout_ms = 600
+max_restarts = 20
+
+[services.serial-driver]
+command = "reckon-serial-driver"
+args = ["--port", "{{run_dir}}/create2"]
+depends_on = ["simulator"]
+backoff_initial_ms = 0
+backoff_max_ms = 0
+backoff_jitter = 0.0
+heartbeat_timeout_ms = 600
+max_restarts = 20
+{extra}
+"#,
+        dir = harness.dir.display()
+    );
+    harness.write_file("stack.toml", &text)
+}
+
+fn start_daemon(harness: &Harness, config: &std::path::Path) -> u32 {
+    let mut daemon = harness.command("reckond");
+    daemon.arg(config);
+    harness.spawn(daemon)
+}
+
+fn wait_running(harness: &Harness, service: &str) -> serde_json::Value {
+    let mut row = None;
+    let ok = wait_until(Duration::from_secs(15), || {
+        row = harness.service_status(service);
+        row.as_ref().is_some_and(|r| r["state"] == "running")
+    });
+    assert!(ok, "{service} not running: {row:?}");
+    row.unwrap()
+}
+
+fn pid_alive(pid: u32) -> bool {
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), None).is_ok()
+        && !std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| s.contains(") Z "))
+}
+
+#[test]
+fn restarts_each_sigkilled_service_and_reports_its_restart_latency() {
+    let harness = Harness::new("daemon_sigkill", Duration::from_secs(120));
+    let config = stack_config(&harness, "");
+    start_daemon(&harness, &config);
+    for service in ["serial-driver", "simulator"] {
+        wait_running(&harness, "serial-driver");
+        let before = wait_running(&harness, service);
+        let pid = before["pid"].as_u64().unwrap() as u32;
+        harness.signal(pid, nix::sys::signal::Signal::SIGKILL);
+        let mut row = None;
+        let restarted = wait_until(Duration::from_secs(15), || {
+            row = harness.service_status(service);
+            row.as_ref().is_some_and(|r| {
+                r["state"] == "running"
+                    && r["pid"].as_u64() != Some(u64::from(pid))
+                    && r["restarts"].as_u64() >= Some(1)
+            })
+        });
+        assert!(restarted, "{service} was not restarted: {row:?}");
+        let row = row.unwrap();
+        assert_eq!(row["last_exit_signal"], 9, "{row}");
+        let latency_us = row["last_restart_latency_us"].as_u64().unwrap();
+        assert!(latency_us > 0, "restart latency recorded: {row}");
+    }
+}
+
+#[test]
+fn a_sigstopped_service_is_detected_by_its_heartbeat_and_restarted() {
+    let harness = Harness::new("daemon_sigstop", Duration::from_secs(120));
+    let config = stack_config(&harness, "");
+    start_daemon(&harness, &config);
+    let before = wait_running(&harness, "serial-driver");
+    let pid = before["pid"].as_u64().unwrap() as u32;
+    harness.signal(pid, nix::sys::signal::Signal::SIGSTOP);
+    let mut row = None;
+    let restarted = wait_until(Duration::from_secs(15), || {
+        row = harness.service_status("serial-driver");
+        row.as_ref()
+            .is_some_and(|r| r["state"] == "running" && r["pid"].as_u64() != Some(u64::from(pid)))
+    });
+    assert!(restarted, "not restarted: {row:?}");
+    assert!(!pid_alive(pid), "the hung process was killed");
+}
+
+#[test]
+fn a_crash_loop_backs_off_then_fails_and_the_safe_stop_escalation_runs() {
+    let harness = Harness::new("daemon_crashloop", Duration::from_secs(120));
+    let text = format!(
+        r#"log_dir = "{dir}/log"
+
+[services.heading-controller]
+command = "/bin/sh"
+args = ["-c", "exit 3"]
+backoff_initial_ms = 50
+backoff_max_ms = 400
+backoff_jitter = 0.0
+max_restarts = 4
+period_s = 30
+"#,
+        dir = harness.dir.display()
+    );
+    let config = harness.write_file("crash.toml", &text);
+    let node = harness.node("test");
+    let wheels = TopicSubscriber::<WheelSpeedCommand>::new(
+        &node,
+        registry::WHEEL_SPEEDS,
+        SubscriberOptions::everything(registry::WHEEL_SPEEDS),
+    )
+    .unwrap();
+    let events = TopicSubscriber::<reckon_ipc_types::DaemonEvent>::new(
+        &node,
+        registry::DAEMON_EVENTS,
+        SubscriberOptions::everything(registry::DAEMON_EVENTS),
+    )
+    .unwrap();
+    start_daemon(&harness, &config);
+    let mut row = None;
+    let failed = wait_until(Duration::from_secs(20), || {
+        row = harness.service_status("heading-controller");
+        row.as_ref().is_some_and(|r| r["state"] == "failed")
+    });
+    assert!(failed, "never failed: {row:?}");
+    let row = row.unwrap();
+    assert_eq!(row["restarts"], 4, "{row}");
+    assert_eq!(row["last_exit_code"], 3, "{row}");
+    // Backoff grew: 50, 100, 200, 400 ms.
+    let mut delays_ms = Vec::new();
+    let mut escalated = false;
+    events
+        .drain(|event| {
+            if event.kind == reckon_ipc_types::event_kind::RESTARTING {
+                delays_ms.push(event.value);
+            }
+            escalated |= event.kind == reckon_ipc_types::event_kind::ESCALATED;
+        })
+        .unwrap();
+    assert_eq!(delays_ms, [50, 100, 200, 400]);
+    assert!(escalated, "the escalation event was published");
+    // Safe stop: zero wheel commands keep coming.
+    std::thread::sleep(Duration::from_millis(300));
+    let mut zero_commands = 0;
+    wheels
+        .drain(|command| {
+            assert_eq!((command.left_mm_s, command.right_mm_s), (0, 0));
+            zero_commands += 1;
+        })
+        .unwrap();
+    assert!(
+        zero_commands >= 3,
+        "safe stop publishes zero speed: {zero_commands}"
+    );
+}
+
+#[test]
+fn after_the_daemon_is_sigkilled_no_service_survives_and_a_new_daemon_starts_cleanly() {
+    let harness = Harness::new("daemon_kill9", Duration::from_secs(120));
+    let config = stack_config(&harness, "");
+    let daemon = start_daemon(&harness, &config);
+    let simulator = wait_running(&harness, "simulator")["pid"].as_u64().unwrap() as u32;
+    let driver = wait_running(&harness, "serial-driver")["pid"]
+        .as_u64()
+        .unwrap() as u32;
+    harness.signal(daemon, nix::sys::signal::Signal::SIGKILL);
+    assert!(harness.wait_exit(daemon, Duration::from_secs(5)).is_some());
+    let gone = wait_until(Duration::from_secs(5), || {
+        !pid_alive(simulator) && !pid_alive(driver)
+    });
+    assert!(gone, "services outlived the daemon");
+    // A new daemon on the same prefix takes the lock and runs the stack again.
+    start_daemon(&harness, &config);
+    let new_driver = wait_running(&harness, "serial-driver");
+    assert_ne!(new_driver["pid"].as_u64(), Some(u64::from(driver)));
+    // And a second daemon on the same prefix is refused, naming the holder.
+    let mut second = harness.command("reckond");
+    second.arg(&config);
+    let output = harness.run(second);
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("another reckond (pid"), "{stderr}");
+}
+
+#[test]
+fn bad_configurations_are_refused_with_file_line_and_key_and_nothing_starts() {
+    let harness = Harness::new("daemon_badconfig", Duration::from_secs(60));
+    let cases = [
+        (
+            "unknown.toml",
+            "[services.a]\ncommand = \"reckon-sim\"\nrestart_policy = \"always\"\n",
+            "unknown.toml:3",
+            "services.a.restart_policy",
+        ),
+        (
+            "value.toml",
+            "[services.a]\ncommand = \"reckon-sim\"\nrestart = \"sometimes\"\n",
+            "value.toml:3",
+            "services.a.restart",
+        ),
+        (
+            "cycle.toml",
+            "[services.a]\ncommand = \"x\"\ndepends_on = [\"b\"]\n\n[services.b]\ncommand = \"y\"\ndepends_on = [\"a\"]\n",
+            "cycle.toml:3",
+            "dependency cycle",
+        ),
+        (
+            "syntax.toml",
+            "[services.a\ncommand = \"x\"\n",
+            "syntax.toml:1",
+            "",
+        ),
+    ];
+    for (name, text, location, key) in cases {
+        let path = harness.write_file(name, text);
+        let mut daemon = harness.command("reckond");
+        daemon.arg(&path);
+        let output = harness.run(daemon);
+        assert_eq!(output.status.code(), Some(2), "{name}");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains(location), "{name}: {stderr}");
+        assert!(stderr.contains(key), "{name}: {stderr}");
+        assert!(stderr.contains("nothing was started"), "{name}: {stderr}");
+    }
+    assert!(harness.status().is_none(), "no daemon runs");
+}
