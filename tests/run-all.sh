@@ -23,4 +23,4 @@ step "cargo build --release (every binary)"
 cargo build --release --workspace --locked
 
 step "cargo test --release"
-cargo test --release --workspace --locked -- --test-threads 2
+cargo test --release --workspace --locked --no-fail-fast -- --test-threads 2

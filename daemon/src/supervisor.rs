@@ -294,6 +294,7 @@ impl Supervisor {
             .envs(&service.config.env)
             .env("RECKON_PREFIX", self.options.prefix.as_str())
             .env("RECKON_SERVICE", &service.name)
+            .env("RECKON_RESTART", service.restarts.to_string())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());

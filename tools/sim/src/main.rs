@@ -5,21 +5,18 @@
 //! inject link and encoder faults, and publishes ground truth on `sim/truth`.
 
 mod pty;
-mod rng;
-mod robot;
-mod world;
 
 use anyhow::Context;
 use clap::Parser;
 use reckon_ipc_types::{SimFault, SimTruth, heartbeat_state, registry, sim_fault_kind};
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
-use rng::Rng;
-use robot::{Outbox, Robot};
+use reckon_sim::rng::Rng;
+use reckon_sim::robot::{Outbox, Robot};
+use reckon_sim::world::{World, WorldParams};
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Duration;
-use world::{World, WorldParams};
 
 /// Simulated iRobot Create 2 on a pseudo-terminal (speaks the real Open Interface).
 ///

@@ -127,12 +127,12 @@ impl World {
     pub fn command(&mut self, left_mm_s: f64, right_mm_s: f64) {
         let max = f64::from(MAX_WHEEL_SPEED_MM_S);
         let shape = |v: f64| {
-            let v = v.clamp(-max, max);
-            if self.params.quantise_speed {
+            let v = if self.params.quantise_speed {
                 (v / WHEEL_SPEED_STEP_MM_S).round() * WHEEL_SPEED_STEP_MM_S
             } else {
                 v
-            }
+            };
+            v.clamp(-max, max)
         };
         self.left.commanded_mm_s = shape(left_mm_s);
         self.right.commanded_mm_s = shape(right_mm_s);

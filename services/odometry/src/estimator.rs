@@ -1,0 +1,587 @@
+//! The estimator: wheel gates → dead reckoning and EKF prediction; compass → EKF update.
+//! Fed samples only (their own times), so the same inputs give bit-identical outputs.
+
+use crate::ekf::{CompassOutcome, Ekf, EkfParams};
+use crate::glitch::{GlitchParams, Verdict, WheelGate};
+use crate::kinematics::{DeadReckoning, wrap_angle};
+use nalgebra::{Matrix3, Vector3};
+use reckon_ipc_types::constants::MM_PER_COUNT;
+use reckon_ipc_types::{
+    Compass, Create2Sensors, Pose, estimator_kind, link_state, rejection_reason,
+};
+
+/// Counters published with each pose.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counters {
+    /// Encoder readings rejected, all reasons.
+    pub glitches_rejected: u32,
+    /// … beyond the physical bound.
+    pub bound_rejections: u32,
+    /// … inconsistent with the command.
+    pub command_rejections: u32,
+    /// Persistent jumps re-baselined.
+    pub rebaselines: u32,
+    /// Compass samples fused.
+    pub compass_accepted: u32,
+    /// Compass samples rejected.
+    pub compass_rejected: u32,
+    /// Heading resets after a gate lock-out.
+    pub compass_resets: u32,
+    /// Last rejection reason.
+    pub last_rejection_reason: u8,
+}
+
+/// Both estimates after one sensor sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimates {
+    /// Corrected dead reckoning (`odometry/dead_reckoning`).
+    pub dead_reckoning: Pose,
+    /// The EKF (`odometry/fused`).
+    pub fused: Pose,
+}
+
+/// The whole estimator state. Everything needed to resume is in here (see `checkpoint`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimator {
+    /// Gate settings.
+    pub glitch: GlitchParams,
+    /// Filter settings.
+    pub ekf_params: EkfParams,
+    /// Left and right wheel gates; `None` before the first sample.
+    pub gates: Option<[WheelGate; 2]>,
+    /// Dead reckoning.
+    pub dead_reckoning: DeadReckoning,
+    /// The EKF.
+    pub ekf: Ekf,
+    /// EKF odometer [m].
+    pub fused_odometer_m: f64,
+    /// Counters.
+    pub counters: Counters,
+    /// Time of the last sensor sample [ns].
+    pub last_sensor_ns: u64,
+    /// Last compass innovation [rad] and NIS.
+    pub last_innovation: (f64, f64),
+    /// Speeds of the last step (forward [m/s], yaw rate [rad/s]).
+    pub speeds: (f64, f64),
+    /// True when restored from a checkpoint and no sample has been seen since: the first
+    /// increment covers the downtime and is judged by the physical bound only.
+    pub catching_up: bool,
+}
+
+impl Default for Estimator {
+    fn default() -> Self {
+        Self::new(GlitchParams::default(), EkfParams::default())
+    }
+}
+
+impl Estimator {
+    /// An estimator at the origin, facing +x.
+    pub fn new(glitch: GlitchParams, ekf_params: EkfParams) -> Self {
+        Self {
+            glitch,
+            ekf_params,
+            gates: None,
+            dead_reckoning: DeadReckoning::default(),
+            ekf: Ekf::default(),
+            fused_odometer_m: 0.0,
+            counters: Counters::default(),
+            last_sensor_ns: 0,
+            last_innovation: (0.0, 0.0),
+            speeds: (0.0, 0.0),
+            catching_up: false,
+        }
+    }
+
+    fn count_rejection(&mut self, reason: u8) {
+        self.counters.glitches_rejected += 1;
+        self.counters.last_rejection_reason = reason;
+        match reason {
+            rejection_reason::PHYSICAL_BOUND => self.counters.bound_rejections += 1,
+            rejection_reason::COMMAND_MISMATCH => self.counters.command_rejections += 1,
+            _ => {}
+        }
+    }
+
+    /// One sensor sample. `None` until a first sample set the baseline, or while the link is
+    /// not up.
+    pub fn on_sensors(&mut self, sample: &Create2Sensors) -> Option<Estimates> {
+        if sample.link_state != link_state::UP {
+            return None;
+        }
+        let now = sample.header.acquired_ns;
+        let Some(gates) = self.gates.as_mut() else {
+            self.gates = Some([
+                WheelGate::new(sample.left_encoder_counts, now),
+                WheelGate::new(sample.right_encoder_counts, now),
+            ]);
+            self.last_sensor_ns = now;
+            return Some(self.estimates(now));
+        };
+        let dt_s = now.saturating_sub(self.last_sensor_ns) as f64 * 1e-9;
+        let gate_open = sample.bumper_pressed() || sample.wheel_dropped() || self.catching_up;
+        self.catching_up = false;
+        let params = self.glitch;
+        let left = gates[0].judge(
+            &params,
+            sample.left_encoder_counts,
+            now,
+            f64::from(sample.requested_left_mm_s),
+            gate_open,
+        );
+        let right = gates[1].judge(
+            &params,
+            sample.right_encoder_counts,
+            now,
+            f64::from(sample.requested_right_mm_s),
+            gate_open,
+        );
+        let mut travel = [0.0f64; 2];
+        for (index, verdict) in [left, right].into_iter().enumerate() {
+            match verdict {
+                Verdict::Accepted(counts) => travel[index] = f64::from(counts) * MM_PER_COUNT,
+                Verdict::Rebaselined(counts) => {
+                    travel[index] = f64::from(counts) * MM_PER_COUNT;
+                    self.counters.rebaselines += 1;
+                    self.counters.last_rejection_reason = rejection_reason::REBASELINED;
+                }
+                Verdict::Rejected(reason) => self.count_rejection(reason),
+            }
+        }
+        self.dead_reckoning.step(travel[0], travel[1]);
+        self.ekf
+            .predict(&self.ekf_params, travel[0], travel[1], dt_s);
+        let (ds, dtheta) = crate::kinematics::wheel_motion(travel[0], travel[1]);
+        self.fused_odometer_m += ds.abs() / 1000.0;
+        if dt_s > 0.0 {
+            self.speeds = (ds / 1000.0 / dt_s, dtheta / dt_s);
+        }
+        self.last_sensor_ns = now;
+        Some(self.estimates(now))
+    }
+
+    /// One compass sample.
+    pub fn on_compass(&mut self, sample: &Compass) -> CompassOutcome {
+        let outcome = self.ekf.update_compass(
+            &self.ekf_params,
+            sample.yaw_rad,
+            f64::from(sample.yaw_variance_rad2),
+            f64::from(sample.field_norm_ratio),
+            sample.valid == 1,
+            sample.header.acquired_ns,
+        );
+        match outcome {
+            CompassOutcome::Accepted {
+                innovation_rad,
+                nis,
+            } => {
+                self.counters.compass_accepted += 1;
+                self.last_innovation = (innovation_rad, nis);
+            }
+            CompassOutcome::Reset { innovation_rad } => {
+                self.counters.compass_resets += 1;
+                self.counters.compass_accepted += 1;
+                self.last_innovation = (innovation_rad, 0.0);
+            }
+            CompassOutcome::Gated {
+                innovation_rad,
+                nis,
+            } => {
+                self.counters.compass_rejected += 1;
+                self.counters.last_rejection_reason = rejection_reason::COMPASS_GATE;
+                self.last_innovation = (innovation_rad, nis);
+            }
+            CompassOutcome::FieldDisturbed => {
+                self.counters.compass_rejected += 1;
+                self.counters.last_rejection_reason = rejection_reason::COMPASS_FIELD;
+            }
+            CompassOutcome::Invalid | CompassOutcome::NotPositiveDefinite => {
+                self.counters.compass_rejected += 1;
+                self.counters.last_rejection_reason = rejection_reason::COMPASS_INVALID;
+            }
+        }
+        outcome
+    }
+
+    fn pose(
+        &self,
+        kind: u8,
+        x: f64,
+        y: f64,
+        theta: f64,
+        odometer: f64,
+        covariance: &Matrix3<f64>,
+    ) -> Pose {
+        let c = &self.counters;
+        let mut flat = [0.0; 9];
+        for row in 0..3 {
+            for col in 0..3 {
+                flat[row * 3 + col] = covariance[(row, col)];
+            }
+        }
+        Pose {
+            x_m: x,
+            y_m: y,
+            yaw_rad: wrap_angle(theta),
+            linear_speed_m_s: self.speeds.0,
+            yaw_rate_rad_s: self.speeds.1,
+            covariance: flat,
+            odometer_m: odometer,
+            compass_innovation_rad: self.last_innovation.0,
+            compass_nis: self.last_innovation.1,
+            glitches_rejected: c.glitches_rejected,
+            bound_rejections: c.bound_rejections,
+            command_rejections: c.command_rejections,
+            rebaselines: c.rebaselines,
+            compass_accepted: c.compass_accepted,
+            compass_rejected: c.compass_rejected,
+            compass_resets: c.compass_resets,
+            last_rejection_reason: c.last_rejection_reason,
+            valid: 1,
+            estimator: kind,
+            ..Pose::default()
+        }
+    }
+
+    fn estimates(&self, _now: u64) -> Estimates {
+        let dr = &self.dead_reckoning;
+        // Dead reckoning carries no filter; its covariance is left at zero.
+        let dead_reckoning = self.pose(
+            estimator_kind::DEAD_RECKONING,
+            dr.x_m,
+            dr.y_m,
+            dr.theta_rad,
+            dr.odometer_m,
+            &Matrix3::zeros(),
+        );
+        let s = self.ekf.state;
+        let fused = self.pose(
+            estimator_kind::FUSED,
+            s[0],
+            s[1],
+            s[2],
+            self.fused_odometer_m,
+            &self.ekf.covariance,
+        );
+        Estimates {
+            dead_reckoning,
+            fused,
+        }
+    }
+}
+
+/// Size of a serialised checkpoint [bytes].
+pub const CHECKPOINT_BYTES: usize = 8 * CHECKPOINT_WORDS;
+const CHECKPOINT_WORDS: usize = 48;
+const CHECKPOINT_MAGIC: u64 = 0x5245_434b_4f44_4f31; // "RECKODO1"
+
+/// Why a checkpoint could not be used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CheckpointError {
+    /// Wrong size.
+    Length(usize),
+    /// Not a checkpoint of this version.
+    Magic,
+    /// The checksum does not match (torn or damaged).
+    Checksum,
+}
+
+impl std::fmt::Display for CheckpointError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Length(n) => write!(f, "{n} bytes, expected {CHECKPOINT_BYTES}"),
+            Self::Magic => write!(f, "not a reckon odometry checkpoint (version 1)"),
+            Self::Checksum => write!(f, "checksum mismatch (damaged or torn)"),
+        }
+    }
+}
+
+fn checksum(words: &[u64]) -> u64 {
+    let mut hash = reckon_ipc_types::layout::Fnv1a::default();
+    for word in words {
+        hash.write(&word.to_le_bytes());
+    }
+    hash.finish()
+}
+
+/// What the service resumes from: the estimator and the next sequence numbers of its topics.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Checkpoint {
+    /// The estimator.
+    pub estimator: Estimator,
+    /// Next sequence number of `odometry/dead_reckoning`.
+    pub next_dead_reckoning_sequence: u64,
+    /// Next sequence number of `odometry/fused`.
+    pub next_fused_sequence: u64,
+}
+
+impl Checkpoint {
+    /// Serialises into `out` without allocating.
+    pub fn write(&self, out: &mut [u8; CHECKPOINT_BYTES]) {
+        let e = &self.estimator;
+        let mut words = [0u64; CHECKPOINT_WORDS];
+        let mut i = 0;
+        let mut put = |value: u64| {
+            words[i] = value;
+            i += 1;
+        };
+        put(CHECKPOINT_MAGIC);
+        put(self.next_dead_reckoning_sequence);
+        put(self.next_fused_sequence);
+        put(u64::from(e.gates.is_some()));
+        let gates = e.gates.unwrap_or([WheelGate::new(0, 0); 2]);
+        for gate in gates {
+            put(u64::from(gate.accepted_counts));
+            put(gate.accepted_ns);
+            put(gate.last_command_mm_s.to_bits());
+        }
+        for value in [
+            e.dead_reckoning.x_m,
+            e.dead_reckoning.y_m,
+            e.dead_reckoning.theta_rad,
+            e.dead_reckoning.odometer_m,
+        ] {
+            put(value.to_bits());
+        }
+        for value in e.ekf.state.iter() {
+            put(value.to_bits());
+        }
+        for value in e.ekf.covariance.iter() {
+            put(value.to_bits());
+        }
+        put(e.fused_odometer_m.to_bits());
+        let c = &e.counters;
+        put(u64::from(c.glitches_rejected) | (u64::from(c.bound_rejections) << 32));
+        put(u64::from(c.command_rejections) | (u64::from(c.rebaselines) << 32));
+        put(u64::from(c.compass_accepted) | (u64::from(c.compass_rejected) << 32));
+        put(u64::from(c.compass_resets) | (u64::from(c.last_rejection_reason) << 32));
+        put(e.last_sensor_ns);
+        put(e.last_innovation.0.to_bits());
+        put(e.last_innovation.1.to_bits());
+        put(e.speeds.0.to_bits());
+        put(e.speeds.1.to_bits());
+        let sum = checksum(&words[..CHECKPOINT_WORDS - 1]);
+        words[CHECKPOINT_WORDS - 1] = sum;
+        for (chunk, word) in out.chunks_exact_mut(8).zip(words) {
+            chunk.copy_from_slice(&word.to_le_bytes());
+        }
+    }
+
+    /// Parses a checkpoint; the estimator resumes in catch-up mode.
+    pub fn read(
+        bytes: &[u8],
+        glitch: GlitchParams,
+        ekf_params: EkfParams,
+    ) -> Result<Self, CheckpointError> {
+        if bytes.len() != CHECKPOINT_BYTES {
+            return Err(CheckpointError::Length(bytes.len()));
+        }
+        let mut words = [0u64; CHECKPOINT_WORDS];
+        for (word, chunk) in words.iter_mut().zip(bytes.chunks_exact(8)) {
+            let mut le = [0u8; 8];
+            le.copy_from_slice(chunk);
+            *word = u64::from_le_bytes(le);
+        }
+        if words[0] != CHECKPOINT_MAGIC {
+            return Err(CheckpointError::Magic);
+        }
+        if checksum(&words[..CHECKPOINT_WORDS - 1]) != words[CHECKPOINT_WORDS - 1] {
+            return Err(CheckpointError::Checksum);
+        }
+        let mut i = 1;
+        let mut take = || {
+            let value = words[i];
+            i += 1;
+            value
+        };
+        let next_dead_reckoning_sequence = take();
+        let next_fused_sequence = take();
+        let has_gates = take() == 1;
+        let mut gates = [WheelGate::new(0, 0); 2];
+        for gate in &mut gates {
+            gate.accepted_counts = take() as u16;
+            gate.accepted_ns = take();
+            gate.last_command_mm_s = f64::from_bits(take());
+        }
+        let mut estimator = Estimator::new(glitch, ekf_params);
+        estimator.gates = has_gates.then_some(gates);
+        estimator.dead_reckoning = DeadReckoning {
+            x_m: f64::from_bits(take()),
+            y_m: f64::from_bits(take()),
+            theta_rad: f64::from_bits(take()),
+            odometer_m: f64::from_bits(take()),
+        };
+        let mut state = Vector3::zeros();
+        for value in state.iter_mut() {
+            *value = f64::from_bits(take());
+        }
+        let mut covariance = Matrix3::zeros();
+        for value in covariance.iter_mut() {
+            *value = f64::from_bits(take());
+        }
+        estimator.ekf = Ekf {
+            state,
+            covariance,
+            gated_since_ns: None,
+        };
+        estimator.fused_odometer_m = f64::from_bits(take());
+        let pairs: [u64; 4] = [take(), take(), take(), take()];
+        estimator.counters = Counters {
+            glitches_rejected: pairs[0] as u32,
+            bound_rejections: (pairs[0] >> 32) as u32,
+            command_rejections: pairs[1] as u32,
+            rebaselines: (pairs[1] >> 32) as u32,
+            compass_accepted: pairs[2] as u32,
+            compass_rejected: (pairs[2] >> 32) as u32,
+            compass_resets: pairs[3] as u32,
+            last_rejection_reason: (pairs[3] >> 32) as u8,
+        };
+        estimator.last_sensor_ns = take();
+        estimator.last_innovation = (f64::from_bits(take()), f64::from_bits(take()));
+        estimator.speeds = (f64::from_bits(take()), f64::from_bits(take()));
+        estimator.catching_up = has_gates;
+        Ok(Self {
+            estimator,
+            next_dead_reckoning_sequence,
+            next_fused_sequence,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sensors(left: u16, right: u16, t_ns: u64, command: i16) -> Create2Sensors {
+        let mut s = Create2Sensors {
+            left_encoder_counts: left,
+            right_encoder_counts: right,
+            requested_left_mm_s: command,
+            requested_right_mm_s: command,
+            link_state: link_state::UP,
+            ..Create2Sensors::default()
+        };
+        s.header.acquired_ns = t_ns;
+        s
+    }
+
+    #[test]
+    fn straight_driving_across_the_wrap_in_both_directions() {
+        for (start, step, command) in [(65000u16, 7i32, 200i16), (500u16, -7i32, -200i16)] {
+            let mut estimator = Estimator::default();
+            let mut counts = start;
+            for i in 0..300u64 {
+                estimator.on_sensors(&sensors(counts, counts, i * 15_000_000, command));
+                counts = (i32::from(counts) + step).rem_euclid(65536) as u16;
+            }
+            let expected_m = 299.0 * 7.0 * MM_PER_COUNT / 1000.0 * f64::from(step.signum());
+            let pose = estimator.dead_reckoning;
+            assert!(
+                (pose.x_m - expected_m).abs() < 1e-9,
+                "{} vs {expected_m}",
+                pose.x_m
+            );
+            assert_eq!(estimator.counters.glitches_rejected, 0);
+        }
+    }
+
+    #[test]
+    fn checkpoints_round_trip_and_damage_is_detected() {
+        let mut estimator = Estimator::default();
+        for i in 0..50u64 {
+            estimator.on_sensors(&sensors(
+                (i * 7) as u16,
+                (i * 8) as u16,
+                i * 15_000_000,
+                200,
+            ));
+        }
+        let checkpoint = Checkpoint {
+            estimator,
+            next_dead_reckoning_sequence: 51,
+            next_fused_sequence: 51,
+        };
+        let mut bytes = [0u8; CHECKPOINT_BYTES];
+        checkpoint.write(&mut bytes);
+        let back = Checkpoint::read(&bytes, GlitchParams::default(), EkfParams::default()).unwrap();
+        assert_eq!(back.estimator.dead_reckoning, estimator.dead_reckoning);
+        assert_eq!(back.estimator.ekf.state, estimator.ekf.state);
+        assert_eq!(
+            back.estimator.gates.unwrap()[1].accepted_counts,
+            estimator.gates.unwrap()[1].accepted_counts
+        );
+        assert_eq!(back.next_fused_sequence, 51);
+        bytes[100] ^= 1;
+        assert_eq!(
+            Checkpoint::read(&bytes, GlitchParams::default(), EkfParams::default()),
+            Err(CheckpointError::Checksum)
+        );
+        assert_eq!(
+            Checkpoint::read(&bytes[..10], GlitchParams::default(), EkfParams::default()),
+            Err(CheckpointError::Length(10))
+        );
+    }
+
+    #[test]
+    fn a_restored_estimator_catches_up_the_distance_driven_while_it_was_down() {
+        let mut estimator = Estimator::default();
+        for i in 0..100u64 {
+            estimator.on_sensors(&sensors(
+                (i * 7) as u16,
+                (i * 7) as u16,
+                i * 15_000_000,
+                200,
+            ));
+        }
+        let mut bytes = [0u8; CHECKPOINT_BYTES];
+        Checkpoint {
+            estimator,
+            next_dead_reckoning_sequence: 1,
+            next_fused_sequence: 1,
+        }
+        .write(&mut bytes);
+        // Down for 2 s (133 frames) while driving on.
+        let mut restored = Checkpoint::read(&bytes, GlitchParams::default(), EkfParams::default())
+            .unwrap()
+            .estimator;
+        let mut uninterrupted = estimator;
+        for i in 100..400u64 {
+            let sample = sensors((i * 7) as u16, (i * 7) as u16, i * 15_000_000, 200);
+            uninterrupted.on_sensors(&sample);
+            if i >= 233 {
+                restored.on_sensors(&sample);
+            }
+        }
+        assert!((restored.dead_reckoning.x_m - uninterrupted.dead_reckoning.x_m).abs() < 1e-9);
+        assert!((restored.ekf.state[0] - uninterrupted.ekf.state[0]).abs() < 0.01);
+    }
+
+    #[test]
+    fn the_same_inputs_give_bit_identical_outputs() {
+        let run = || {
+            let mut estimator = Estimator::default();
+            let mut outputs = Vec::new();
+            for i in 0..500u64 {
+                let glitch = if i % 37 == 0 { 300 } else { 0 };
+                let sample = sensors((i * 7 + glitch) as u16, (i * 8) as u16, i * 15_000_000, 200);
+                outputs.push(estimator.on_sensors(&sample).map(|e| e.fused));
+                let mut compass = Compass {
+                    yaw_rad: 0.01 * (i as f64).sin(),
+                    valid: 1,
+                    field_norm_ratio: 1.0,
+                    ..Compass::default()
+                };
+                compass.header.acquired_ns = i * 15_000_000 + 7_000_000;
+                estimator.on_compass(&compass);
+            }
+            outputs
+        };
+        let (a, b) = (run(), run());
+        let bits = |v: &Vec<Option<Pose>>| {
+            v.iter()
+                .flatten()
+                .map(|p| (p.x_m.to_bits(), p.y_m.to_bits(), p.yaw_rad.to_bits()))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&a), bits(&b));
+    }
+}

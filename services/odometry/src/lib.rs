@@ -1,0 +1,10 @@
+//! # reckon-odometry
+//!
+//! The estimator's pure core: [`glitch`] (encoder gates), [`kinematics`] (corrected dead
+//! reckoning), [`ekf`] (compass fusion), [`estimator`] (the three together, checkpoints).
+//! `main.rs` wires it to iceoryx2.
+
+pub mod ekf;
+pub mod estimator;
+pub mod glitch;
+pub mod kinematics;

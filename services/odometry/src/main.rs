@@ -1,0 +1,224 @@
+//! `reckon-odometry`: the estimator service. Wakes on `create2/sensors` and `compass/heading`,
+//! publishes `odometry/dead_reckoning` and `odometry/fused` stamped with the input's
+//! acquisition time, and checkpoints its state after every step so a restart resumes it.
+
+use anyhow::Context;
+use clap::Parser;
+use iceoryx2::prelude::*;
+use reckon_ipc_types::{Compass, Create2Sensors, Pose, heartbeat_state, registry};
+use reckon_kit::topic::SubscriberOptions;
+use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
+use reckon_odometry::ekf::EkfParams;
+use reckon_odometry::estimator::{CHECKPOINT_BYTES, Checkpoint, Estimator};
+use reckon_odometry::glitch::GlitchParams;
+use std::os::unix::fs::FileExt;
+use std::path::PathBuf;
+
+/// Odometry estimator: corrected dead reckoning, glitch rejection, EKF with the compass.
+///
+/// Example: reckon-odometry --checkpoint /var/lib/reckon/odometry.checkpoint
+#[derive(Debug, Parser)]
+#[command(name = "reckon-odometry", version)]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Where the state is checkpointed after every step (default /tmp/reckon-<prefix>/odometry.checkpoint).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Start from the origin, ignoring any checkpoint.
+    #[arg(long)]
+    fresh: bool,
+    /// Start from the origin when the daemon starts this service for the first time
+    /// (RECKON_RESTART=0), and resume from the checkpoint after a restart.
+    #[arg(long)]
+    fresh_on_first_start: bool,
+}
+
+fn main() {
+    reckon_kit::logging::init();
+    let args = Args::parse();
+    if let Err(error) = run(&args) {
+        tracing::error!("{error:#}");
+        std::process::exit(1);
+    }
+}
+
+fn restore(path: &PathBuf, fresh: bool) -> Checkpoint {
+    let origin = Checkpoint {
+        estimator: Estimator::default(),
+        next_dead_reckoning_sequence: 1,
+        next_fused_sequence: 1,
+    };
+    if fresh {
+        tracing::info!("starting at the origin (--fresh)");
+        return origin;
+    }
+    match std::fs::read(path) {
+        Ok(bytes) => {
+            match Checkpoint::read(&bytes, GlitchParams::default(), EkfParams::default()) {
+                Ok(checkpoint) => {
+                    let dr = &checkpoint.estimator.dead_reckoning;
+                    tracing::info!(
+                        x_m = dr.x_m,
+                        y_m = dr.y_m,
+                        odometer_m = dr.odometer_m,
+                        "resuming from checkpoint {}",
+                        path.display()
+                    );
+                    checkpoint
+                }
+                Err(error) => {
+                    tracing::warn!(
+                        "checkpoint {} unusable ({error}): starting at the origin",
+                        path.display()
+                    );
+                    origin
+                }
+            }
+        }
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
+            tracing::info!(
+                "no checkpoint at {}: starting at the origin",
+                path.display()
+            );
+            origin
+        }
+        Err(error) => {
+            tracing::warn!(
+                "cannot read checkpoint {} ({error}): starting at the origin",
+                path.display()
+            );
+            origin
+        }
+    }
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    let prefix = args.common.prefix()?;
+    let path = args.checkpoint.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "/tmp/reckon-{}/odometry.checkpoint",
+            prefix.as_str()
+        ))
+    });
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    let first_start = std::env::var("RECKON_RESTART").is_ok_and(|n| n == "0");
+    let checkpoint = restore(
+        &path,
+        args.fresh || (args.fresh_on_first_start && first_start),
+    );
+    let mut estimator = checkpoint.estimator;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    file.set_len(CHECKPOINT_BYTES as u64)?;
+
+    let node = IpcNode::new(&prefix, "odometry")?;
+    let sensors = TopicSubscriber::<Create2Sensors>::new(
+        &node,
+        registry::CREATE2_SENSORS,
+        SubscriberOptions {
+            buffer_size: 64,
+            history: 0,
+        },
+    )?;
+    let compass = TopicSubscriber::<Compass>::new(
+        &node,
+        registry::COMPASS_HEADING,
+        SubscriberOptions {
+            buffer_size: 64,
+            history: 0,
+        },
+    )?;
+    let mut dead_reckoning = TopicPublisher::<Pose>::new(&node, registry::DEAD_RECKONING)?;
+    let mut fused = TopicPublisher::<Pose>::new(&node, registry::FUSED_POSE)?;
+    dead_reckoning.continue_sequence_at(checkpoint.next_dead_reckoning_sequence);
+    fused.continue_sequence_at(checkpoint.next_fused_sequence);
+    let mut heartbeat = HeartbeatPublisher::new(&node, "odometry")?;
+
+    let waitset = node.waitset()?;
+    let sensors_guard = waitset
+        .attach_notification(sensors.listener())
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let compass_guard = waitset
+        .attach_notification(compass.listener())
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let tick = waitset
+        .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut buffer = [0u8; CHECKPOINT_BYTES];
+    let mut failure: Option<anyhow::Error> = None;
+    let mut last_input_ns = 0u64;
+    let mut checkpoint_error_logged = false;
+
+    loop {
+        let result = waitset.wait_and_process_once(|id| {
+            if id.has_event_from(&compass_guard)
+                && let Err(error) = compass.drain(|sample| {
+                    estimator.on_compass(sample);
+                })
+            {
+                failure = Some(error);
+            }
+            if id.has_event_from(&sensors_guard) {
+                let drained = sensors.drain(|sample| {
+                    let Some(estimates) = estimator.on_sensors(sample) else {
+                        return;
+                    };
+                    last_input_ns = sample.header.acquired_ns;
+                    let acquired = sample.header.acquired_ns;
+                    if let Err(error) = dead_reckoning
+                        .publish(estimates.dead_reckoning, acquired)
+                        .and_then(|_| fused.publish(estimates.fused, acquired))
+                    {
+                        failure = Some(error);
+                        return;
+                    }
+                    Checkpoint {
+                        estimator,
+                        next_dead_reckoning_sequence: dead_reckoning.next_sequence(),
+                        next_fused_sequence: fused.next_sequence(),
+                    }
+                    .write(&mut buffer);
+                    if let Err(error) = file.write_all_at(&buffer, 0)
+                        && !checkpoint_error_logged
+                    {
+                        tracing::error!(
+                            "checkpoint write failed: {error}; a restart would lose the pose"
+                        );
+                        checkpoint_error_logged = true;
+                    }
+                });
+                if let Err(error) = drained {
+                    failure = Some(error);
+                }
+            }
+            if id.has_event_from(&tick) {
+                let stale = reckon_kit::monotonic_ns().saturating_sub(last_input_ns) > 500_000_000;
+                let state = if stale {
+                    heartbeat_state::DEGRADED
+                } else {
+                    heartbeat_state::RUNNING
+                };
+                if let Err(error) = heartbeat.beat(state) {
+                    tracing::warn!("heartbeat: {error:#}");
+                }
+            }
+            CallbackProgression::Continue
+        });
+        if let Some(error) = failure.take() {
+            return Err(error);
+        }
+        if !reckon_kit::node::keep_running(result)? {
+            break;
+        }
+    }
+    let _ = heartbeat.beat(heartbeat_state::STOPPING);
+    Ok(())
+}

@@ -1,0 +1,8 @@
+//! # reckon-sim
+//!
+//! The simulated Create 2's pure parts, also used by the offline accuracy benchmark:
+//! [`world`] (physics and noise), [`robot`] (the Open Interface state machine), [`rng`].
+
+pub mod rng;
+pub mod robot;
+pub mod world;
