@@ -78,8 +78,7 @@ fn sigkill_of_the_estimator_mid_run_loses_no_distance() {
 
     // Everything the estimator saw, to replay it uninterrupted afterwards.
     let mut recorded: Vec<Create2Sensors> = Vec::new();
-    let record =
-        |recorded: &mut Vec<Create2Sensors>| sensors.drain(|s| recorded.push(*s)).unwrap();
+    let record = |recorded: &mut Vec<Create2Sensors>| sensors.drain(|s| recorded.push(*s)).unwrap();
     record(&mut recorded);
     recorded.clear();
     let _ = fused.latest();

@@ -34,7 +34,7 @@ impl Default for EkfParams {
             yaw_process_rad2_per_s: (0.5f64).to_radians().powi(2),
             gate_sigma: 3.0,
             field_tolerance: 0.15,
-            reset_after_s: 3.0,
+            reset_after_s: 5.0,
             default_compass_variance_rad2: (4.0f64).to_radians().powi(2),
         }
     }

@@ -1,6 +1,7 @@
 //! `reckon-bench`: reckon's benchmarks. Each prints a Markdown section; `all` writes
 //! BENCHMARKS.md with the machine, the method and every figure.
 
+mod accuracy;
 mod daemon;
 mod serial;
 mod stats;
@@ -20,6 +21,8 @@ struct Args {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Estimator accuracy on the paper's Table I runs (offline, deterministic).
+    Accuracy,
     /// OI stream decoder throughput.
     Decoder,
     /// Serial driver latency: frame's last byte on the pty → published sample.
@@ -71,6 +74,12 @@ fn machine() -> String {
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     match args.command {
+        Command::Accuracy => {
+            let (table, met) = accuracy::report();
+            println!(
+                "{table}\n\nTargets (EKF ≤ 1 % of distance, heading RMS ≤ 3°) met on every run: {met}"
+            );
+        }
         Command::Decoder => println!("{}", serial::decoder_throughput()),
         Command::SerialLatency { frames } => {
             println!("{}", serial::driver_latency(&bin_dir(), frames)?)
@@ -79,6 +88,9 @@ fn main() -> anyhow::Result<()> {
             println!("{}", daemon::restart_latency(&bin_dir(), kills, idle_s)?)
         }
         Command::All { write } => {
+            eprintln!("[0/3] estimator accuracy and step time");
+            let (accuracy_table, accuracy_met) = accuracy::report();
+            let (step_ns, compass_ns) = accuracy::step_time_ns();
             eprintln!("[1/3] decoder throughput");
             let decoder = serial::decoder_throughput();
             eprintln!("[2/3] serial driver latency");
@@ -88,6 +100,21 @@ fn main() -> anyhow::Result<()> {
             let report = format!(
                 "# reckon benchmarks\n\nWritten by `cargo run --release -p reckon-bench -- all` on {}. \
 Machine: {}. These machines are shared and noisy: figures vary between runs; tests never assert them.\n\n\
+## Estimator accuracy: the paper's Table I runs\n\n\
+`reckon-bench accuracy`: the simulator's physics and noise and the estimator core in one process, offline \
+and deterministic (seeded; the seven runs take ~25 ms). Open-loop straight runs at the Table I speeds and \
+times; conditions: wheel diameters ×1.003 / ×0.997 (the paper's drift), 2 % wheel speed noise, 0.3 % slip, \
+speed quantised in 28.5 mm/s steps (why actual > theoretical, as in the paper's Table II), Table III-like \
+encoder glitches on 2 % of readings per wheel (40–600 counts, 30 % persistent), a 75 Hz compass with 2° \
+noise and two EMI disturbances: 6 s of +30° with |B| +25 % (the field check) and 2.5 s of −20° with |B| +5 % \
+(only the innovation gate). *paper* = Eqs. 5–8 as printed (per-step angle as heading, 0.5 s steps, \
+300-count threshold holding the previous increment); *DR* = corrected dead reckoning with the glitch gates; \
+*EKF* = the fused estimate. Errors are final position errors against the simulator's truth, in m and % of \
+the actual distance. Targets: EKF ≤ 1 % and heading RMS ≤ 3° on every run — met: **{accuracy_met}**.\n\n\
+{accuracy_table}\n\n\
+## Estimator step\n\nOne sensor sample through the gates, dead reckoning and the EKF prediction: **{step_ns:.0} ns** \
+(median of 200 batches of 10 000); one compass update: **{compass_ns:.0} ns** (target ≤ 5 µs). \
+Criterion: `cargo bench -p reckon-odometry` (measured 229 ns and 80 ns when this file was written).\n\n\
 ## OI stream decoder throughput\n\nThe driver's 22-packet stream frame (59 bytes), decoded in 64-byte reads by \
 `StreamDecoder::expecting`, for 2 s per input.\n\n{decoder}\n\n\
 ## Serial driver latency\n\nThe benchmark plays the robot on a pty: it writes a stream frame, waits 0.3 ms, \
