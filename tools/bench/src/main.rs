@@ -2,6 +2,7 @@
 //! BENCHMARKS.md with the machine, the method and every figure.
 
 mod accuracy;
+mod control;
 mod daemon;
 mod serial;
 mod stats;
@@ -23,6 +24,8 @@ struct Args {
 enum Command {
     /// Estimator accuracy on the paper's Table I runs (offline, deterministic).
     Accuracy,
+    /// Heading controller: Test 1 open vs closed loop, 90° step turn (offline).
+    Controller,
     /// OI stream decoder throughput.
     Decoder,
     /// Serial driver latency: frame's last byte on the pty → published sample.
@@ -80,6 +83,7 @@ fn main() -> anyhow::Result<()> {
                 "{table}\n\nTargets (EKF ≤ 1 % of distance, heading RMS ≤ 3°) met on every run: {met}"
             );
         }
+        Command::Controller => println!("{}", control::report()),
         Command::Decoder => println!("{}", serial::decoder_throughput()),
         Command::SerialLatency { frames } => {
             println!("{}", serial::driver_latency(&bin_dir(), frames)?)
@@ -91,6 +95,7 @@ fn main() -> anyhow::Result<()> {
             eprintln!("[0/3] estimator accuracy and step time");
             let (accuracy_table, accuracy_met) = accuracy::report();
             let (step_ns, compass_ns) = accuracy::step_time_ns();
+            let controller = control::report();
             eprintln!("[1/3] decoder throughput");
             let decoder = serial::decoder_throughput();
             eprintln!("[2/3] serial driver latency");
@@ -115,6 +120,8 @@ the actual distance. Targets: EKF ≤ 1 % and heading RMS ≤ 3° on every run �
 ## Estimator step\n\nOne sensor sample through the gates, dead reckoning and the EKF prediction: **{step_ns:.0} ns** \
 (median of 200 batches of 10 000); one compass update: **{compass_ns:.0} ns** (target ≤ 5 µs). \
 Criterion: `cargo bench -p reckon-odometry` (measured 229 ns and 80 ns when this file was written).\n\n\
+## Heading controller\n\n`reckon-bench controller`: the simulator's physics, the estimator (fed a 75 Hz compass \
+with 2° noise) and the controller core in one loop, offline.\n\n{controller}\n\n\
 ## OI stream decoder throughput\n\nThe driver's 22-packet stream frame (59 bytes), decoded in 64-byte reads by \
 `StreamDecoder::expecting`, for 2 s per input.\n\n{decoder}\n\n\
 ## Serial driver latency\n\nThe benchmark plays the robot on a pty: it writes a stream frame, waits 0.3 ms, \

@@ -1,6 +1,7 @@
 //! `reckon`: the command-line tool of the reckon robot runtime.
 
 mod inspect;
+mod mission;
 mod stack;
 
 use clap::{Parser, Subcommand};
@@ -57,6 +58,17 @@ enum Command {
     /// sensors through the simulator); every injection is written to daemon/events.
     #[command(subcommand)]
     Fault(stack::FaultCommand),
+    /// Drive: hold a heading at a speed for a time (a Table I run), or a UMBmark square.
+    ///
+    /// Example: reckon drive --heading 0 --speed 75 --time 65     |     reckon drive --square 1 --ccw
+    Drive(mission::DriveArgs),
+    /// Turn in place to a heading.
+    ///
+    /// Example: reckon turn --to 90
+    Turn(mission::TurnArgs),
+    /// Run a scripted mission.
+    #[command(subcommand)]
+    Mission(mission::MissionCommand),
     /// Stop every service and the daemon.
     ///
     /// Example: reckon down
@@ -77,6 +89,9 @@ fn main() {
         Command::Restart(args) => stack::restart(&prefix, &args),
         Command::Fault(command) => stack::fault(&prefix, &command),
         Command::Down => stack::down(&prefix),
+        Command::Drive(args) => mission::drive(&prefix, &args),
+        Command::Turn(args) => mission::turn(&prefix, &args),
+        Command::Mission(command) => mission::mission(&prefix, &command),
     });
     if let Err(error) = result {
         eprintln!("reckon: {error:#}");

@@ -1,0 +1,8 @@
+//! # reckon-heading-controller
+//!
+//! [`pid`]: the heading PID (pure: `step(setpoint, measurement, dt) -> yaw rate`) and the
+//! conversion of (speed, yaw rate) to wheel speeds; [`mission`]: what the controller does with
+//! a setpoint (hold, turn in place, stop) and when it stops by itself.
+
+pub mod mission;
+pub mod pid;

@@ -1,0 +1,180 @@
+//! `reckon-heading-controller`: wakes on `odometry/fused`, follows `control/setpoint`, publishes
+//! `control/wheel_speeds` at the pose rate with a valid-until time. Stops the robot when the
+//! setpoint expires, when the pose is stale (no pose for 100 ms) or invalid, and on SIGTERM.
+
+use clap::Parser;
+use iceoryx2::prelude::*;
+use reckon_heading_controller::mission::{Controller, StopReason};
+use reckon_heading_controller::pid::PidGains;
+use reckon_ipc_types::{HeadingSetpoint, Pose, WheelSpeedCommand, heartbeat_state, registry};
+use reckon_kit::topic::SubscriberOptions;
+use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// PID heading controller.
+///
+/// Example: reckon-heading-controller --config controller.toml   ([pid] kp, ki, kd, …)
+#[derive(Debug, Parser)]
+#[command(name = "reckon-heading-controller", version)]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Configuration file with a [pid] table (kp, ki, kd, max_yaw_rate_rad_s, …).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Stop when no pose arrived for this long [ms].
+    #[arg(long, default_value_t = 100)]
+    stale_pose_ms: u64,
+}
+
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ConfigFile {
+    #[serde(default)]
+    pid: PidGains,
+}
+
+/// How long a wheel command stays valid after it was sent [ns].
+const COMMAND_VALIDITY_NS: u64 = 150_000_000;
+
+fn main() {
+    reckon_kit::logging::init();
+    let args = Args::parse();
+    if let Err(error) = run(&args) {
+        tracing::error!("{error:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    let gains = match &args.config {
+        Some(path) => reckon_kit::config::load::<ConfigFile>(path)?.value.pid,
+        None => PidGains::default(),
+    };
+    let prefix = args.common.prefix()?;
+    let node = IpcNode::new(&prefix, "heading-controller")?;
+    let poses = TopicSubscriber::<Pose>::new(
+        &node,
+        registry::FUSED_POSE,
+        SubscriberOptions {
+            buffer_size: 16,
+            history: 0,
+        },
+    )?;
+    let setpoints = TopicSubscriber::<HeadingSetpoint>::new(
+        &node,
+        registry::SETPOINT,
+        SubscriberOptions {
+            buffer_size: 8,
+            history: 1,
+        },
+    )?;
+    let mut wheels = TopicPublisher::<WheelSpeedCommand>::new(&node, registry::WHEEL_SPEEDS)?;
+    let mut heartbeat = HeartbeatPublisher::new(&node, "heading-controller")?;
+    let mut controller = Controller {
+        gains,
+        ..Controller::default()
+    };
+    tracing::info!(
+        kp = gains.kp,
+        ki = gains.ki,
+        kd = gains.kd,
+        "heading controller running"
+    );
+
+    let waitset = node.waitset()?;
+    let pose_guard = waitset
+        .attach_deadline(poses.listener(), Duration::from_millis(args.stale_pose_ms))
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let setpoint_guard = waitset
+        .attach_notification(setpoints.listener())
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let tick = waitset
+        .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut failure: Option<anyhow::Error> = None;
+    let mut last_stop: Option<StopReason> = None;
+    let mut stale = false;
+
+    let send = |wheels: &mut TopicPublisher<WheelSpeedCommand>, left: i16, right: i16| {
+        let now = reckon_kit::monotonic_ns();
+        let command = WheelSpeedCommand {
+            left_mm_s: left,
+            right_mm_s: right,
+            valid_until_ns: now + COMMAND_VALIDITY_NS,
+            ..WheelSpeedCommand::default()
+        };
+        wheels.publish(command, now).map(|_| ())
+    };
+
+    loop {
+        let result = waitset.wait_and_process_once(|id| {
+            if id.has_event_from(&setpoint_guard)
+                && let Err(error) = setpoints.drain(|setpoint| controller.on_setpoint(setpoint))
+            {
+                failure = Some(error);
+            }
+            if id.has_event_from(&pose_guard) {
+                stale = false;
+                let drained = poses.drain(|pose| {
+                    let now = reckon_kit::monotonic_ns();
+                    let (left, right) = match controller.on_pose(pose, now) {
+                        Ok(speeds) => {
+                            last_stop = None;
+                            speeds
+                        }
+                        Err(reason) => {
+                            if last_stop != Some(reason) {
+                                tracing::info!("stopping: {reason:?}");
+                                last_stop = Some(reason);
+                            }
+                            (0, 0)
+                        }
+                    };
+                    if let Err(error) = send(&mut wheels, left, right) {
+                        failure = Some(error);
+                    }
+                });
+                if let Err(error) = drained {
+                    failure = Some(error);
+                }
+            }
+            if id.has_missed_deadline(&pose_guard) {
+                let reason = controller.on_stale_pose();
+                if !stale {
+                    tracing::warn!(
+                        "no pose for {} ms: commanding a stop ({reason:?})",
+                        args.stale_pose_ms
+                    );
+                    stale = true;
+                }
+                if let Err(error) = send(&mut wheels, 0, 0) {
+                    failure = Some(error);
+                }
+            }
+            if id.has_event_from(&tick) {
+                let state = if stale {
+                    heartbeat_state::DEGRADED
+                } else {
+                    heartbeat_state::RUNNING
+                };
+                if let Err(error) = heartbeat.beat(state) {
+                    tracing::warn!("heartbeat: {error:#}");
+                }
+            }
+            CallbackProgression::Continue
+        });
+        if let Some(error) = failure.take() {
+            return Err(error);
+        }
+        if !reckon_kit::node::keep_running(result)? {
+            break;
+        }
+    }
+    // SIGTERM: the last word is a stop.
+    send(&mut wheels, 0, 0)?;
+    let _ = heartbeat.beat(heartbeat_state::STOPPING);
+    tracing::info!("stopped the robot; exiting");
+    Ok(())
+}

@@ -1,0 +1,106 @@
+//! What the controller does with a setpoint, fed poses, setpoints and times.
+
+use crate::pid::{HeadingPid, PidGains, wheel_speeds, wrap_angle};
+use reckon_ipc_types::{HeadingSetpoint, Pose, setpoint_mode};
+
+/// Why the controller commands a stop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// No setpoint yet, or a stop setpoint.
+    Idle,
+    /// The setpoint's deadline passed.
+    Expired,
+    /// The pose is older than the staleness limit.
+    StalePose,
+    /// The pose is flagged invalid.
+    InvalidPose,
+    /// A turn in place reached its heading.
+    TurnDone,
+}
+
+/// Tolerance of a finished turn [rad].
+pub const TURN_TOLERANCE_RAD: f64 = 0.5 * core::f64::consts::PI / 180.0;
+
+/// The controller.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Controller {
+    /// Gains.
+    pub gains: PidGains,
+    /// The PID.
+    pub pid: HeadingPid,
+    /// The setpoint being followed.
+    pub setpoint: Option<HeadingSetpoint>,
+    /// Last pose time [ns] (its acquisition time).
+    pub last_pose_ns: u64,
+    /// A turn in place has been inside its tolerance since [ns].
+    pub settled_since_ns: Option<u64>,
+}
+
+impl Controller {
+    /// A new setpoint replaces the old one.
+    pub fn on_setpoint(&mut self, setpoint: &HeadingSetpoint) {
+        let mode_changed = self.setpoint.is_none_or(|s| s.mode != setpoint.mode);
+        if mode_changed {
+            self.pid.reset();
+        }
+        self.setpoint = Some(*setpoint);
+        self.settled_since_ns = None;
+    }
+
+    /// Wheel speeds for `pose` at `now_ns`, or why the robot must stop.
+    pub fn on_pose(&mut self, pose: &Pose, now_ns: u64) -> Result<(i16, i16), StopReason> {
+        let dt_s = if self.last_pose_ns == 0 {
+            0.015
+        } else {
+            pose.header.acquired_ns.saturating_sub(self.last_pose_ns) as f64 * 1e-9
+        };
+        self.last_pose_ns = pose.header.acquired_ns;
+        if pose.valid != 1 {
+            self.pid.reset();
+            return Err(StopReason::InvalidPose);
+        }
+        let Some(setpoint) = self.setpoint else {
+            return Err(StopReason::Idle);
+        };
+        if setpoint.deadline_ns != 0 && now_ns > setpoint.deadline_ns {
+            self.setpoint = None;
+            self.pid.reset();
+            return Err(StopReason::Expired);
+        }
+        match setpoint.mode {
+            setpoint_mode::HOLD_HEADING => {
+                let yaw_rate = self
+                    .pid
+                    .step(&self.gains, setpoint.yaw_rad, pose.yaw_rad, dt_s);
+                Ok(wheel_speeds(setpoint.speed_mm_s, yaw_rate))
+            }
+            setpoint_mode::TURN_IN_PLACE => {
+                let error = wrap_angle(setpoint.yaw_rad - pose.yaw_rad);
+                if error.abs() < TURN_TOLERANCE_RAD && pose.yaw_rate_rad_s.abs() < 0.05 {
+                    let since = *self.settled_since_ns.get_or_insert(now_ns);
+                    if now_ns - since > 300_000_000 {
+                        self.setpoint = None;
+                        self.pid.reset();
+                        return Err(StopReason::TurnDone);
+                    }
+                } else {
+                    self.settled_since_ns = None;
+                }
+                let yaw_rate = self
+                    .pid
+                    .step(&self.gains, setpoint.yaw_rad, pose.yaw_rad, dt_s);
+                Ok(wheel_speeds(0.0, yaw_rate))
+            }
+            _ => {
+                self.pid.reset();
+                Err(StopReason::Idle)
+            }
+        }
+    }
+
+    /// Called when no pose arrived within the staleness limit.
+    pub fn on_stale_pose(&mut self) -> StopReason {
+        self.pid.reset();
+        StopReason::StalePose
+    }
+}
