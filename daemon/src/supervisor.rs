@@ -678,6 +678,9 @@ impl Supervisor {
         }
         status.row_count = self.services.len().min(reckon_ipc_types::MAX_SERVICES) as u32;
         let _ = self.status.publish(status, now);
+        // Late subscribers (a restarted logger) get the event history without waiting for
+        // the next event.
+        self.events.update_connections();
         self.next_status_ns = now + STATUS_PERIOD_NS;
     }
 

@@ -101,3 +101,37 @@ pub fn fingerprint_type<T: Layout>(hash: &mut Fnv1a) {
         hash.write_usize(field.size);
     }
 }
+
+/// The bytes of a wire struct: exactly its little-endian CDR body. `None` if the type had
+/// implicit padding (whose bytes would be uninitialised); every reckon type has none, as the
+/// layout tests pin.
+#[allow(unsafe_code)]
+pub fn as_bytes<T: Layout + Copy>(value: &T) -> Option<&[u8]> {
+    let size = core::mem::size_of::<T>();
+    let fields: usize = T::FIELDS.iter().map(|f| f.size).sum();
+    if fields != size {
+        return None;
+    }
+    // SAFETY: `T` is `#[repr(C)]` (the `wire_struct!` macro) with fields covering every byte
+    // (checked above), so all `size` bytes are initialised; the slice borrows `value`.
+    Some(unsafe { core::slice::from_raw_parts((value as *const T).cast::<u8>(), size) })
+}
+
+/// A wire struct from its bytes (the inverse of [`as_bytes`]); `None` on a size mismatch.
+/// The bytes are copied as they are: every field of every
+/// reckon type is an integer, a float or an array of them, for which any bit pattern is valid.
+#[allow(unsafe_code)]
+pub fn from_bytes<T: Layout + Copy + Default>(bytes: &[u8]) -> Option<T> {
+    let size = core::mem::size_of::<T>();
+    let fields: usize = T::FIELDS.iter().map(|f| f.size).sum();
+    if bytes.len() != size || fields != size {
+        return None;
+    }
+    let mut value = T::default();
+    // SAFETY: as in `as_bytes`, `T` has no padding and only integer/float fields, so every
+    // byte pattern is a valid `T`; `value` is a live, properly aligned `T` of `size` bytes.
+    unsafe {
+        core::ptr::copy_nonoverlapping(bytes.as_ptr(), (&mut value as *mut T).cast::<u8>(), size)
+    };
+    Some(value)
+}

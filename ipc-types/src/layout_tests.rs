@@ -460,3 +460,22 @@ fn fingerprint_is_stable_within_a_build() {
     assert_eq!(crate::layout_fingerprint(), crate::layout_fingerprint());
     assert_ne!(crate::layout_fingerprint(), 0);
 }
+
+#[test]
+fn bytes_round_trip_and_equal_the_cdr_body() {
+    let mut pose = Pose {
+        x_m: 1.5,
+        yaw_rad: -0.25,
+        compass_accepted: 7,
+        valid: 1,
+        ..Pose::default()
+    };
+    pose.header.sequence = 42;
+    let bytes = crate::layout::as_bytes(&pose).unwrap();
+    assert_eq!(bytes.len(), core::mem::size_of::<Pose>());
+    assert_eq!(&bytes[..8], &42u64.to_le_bytes());
+    assert_eq!(&bytes[24..32], &1.5f64.to_le_bytes());
+    let back: Pose = crate::layout::from_bytes(bytes).unwrap();
+    assert_eq!(back, pose);
+    assert!(crate::layout::from_bytes::<Pose>(&bytes[1..]).is_none());
+}

@@ -1,6 +1,7 @@
 //! `reckon`: the command-line tool of the reckon robot runtime.
 
 mod inspect;
+mod log;
 mod mission;
 mod stack;
 
@@ -69,6 +70,9 @@ enum Command {
     /// Run a scripted mission.
     #[command(subcommand)]
     Mission(mission::MissionCommand),
+    /// Look into MCAP recordings.
+    #[command(subcommand)]
+    Log(log::LogCommand),
     /// Stop every service and the daemon.
     ///
     /// Example: reckon down
@@ -89,6 +93,7 @@ fn main() {
         Command::Restart(args) => stack::restart(&prefix, &args),
         Command::Fault(command) => stack::fault(&prefix, &command),
         Command::Down => stack::down(&prefix),
+        Command::Log(command) => log::log(&command),
         Command::Drive(args) => mission::drive(&prefix, &args),
         Command::Turn(args) => mission::turn(&prefix, &args),
         Command::Mission(command) => mission::mission(&prefix, &command),

@@ -1,0 +1,219 @@
+//! `reckon-logger`: records every registered topic to MCAP. Salvages crashed files at start,
+//! continues after what they hold (from the publishers' history), finishes its file on SIGTERM.
+
+use anyhow::Context;
+use clap::Parser;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::*;
+use reckon_ipc_types::registry::TopicVisitor;
+use reckon_ipc_types::{Sample, TOPICS, Topic, heartbeat_state};
+use reckon_kit::topic::SubscriberOptions;
+use reckon_kit::{CommonArgs, HeartbeatPublisher, Ipc, IpcNode, TopicSubscriber};
+use reckon_logger::files::{self, FileOptions};
+use reckon_logger::recorder::Recorder;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+/// MCAP logger of every reckon topic (CDR + ros2msg, Foxglove-ready, crash-safe).
+///
+/// Example: reckon-logger --dir /var/log/reckon/mcap --max-file-mb 64
+#[derive(Debug, Parser)]
+#[command(name = "reckon-logger", version)]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Directory of the MCAP files (default /tmp/reckon-<prefix>/mcap).
+    #[arg(long)]
+    dir: Option<PathBuf>,
+    /// Rotate files after this many MiB.
+    #[arg(long, default_value_t = 64)]
+    max_file_mb: u64,
+    /// Rotate files after this many seconds.
+    #[arg(long, default_value_t = 600)]
+    max_file_s: u64,
+    /// Robot configuration to embed in each file's metadata.
+    #[arg(long)]
+    robot_config: Option<PathBuf>,
+}
+
+/// A subscriber of any topic, as the logger sees it.
+trait Recordable {
+    fn listener(&self) -> &Listener<Ipc>;
+    fn drain_into(&self, recorder: &mut Recorder) -> anyhow::Result<usize>;
+}
+
+impl<T: Sample> Recordable for TopicSubscriber<T> {
+    fn listener(&self) -> &Listener<Ipc> {
+        TopicSubscriber::listener(self)
+    }
+
+    fn drain_into(&self, recorder: &mut Recorder) -> anyhow::Result<usize> {
+        let topic = self.topic();
+        self.drain(|sample| {
+            if let Some(bytes) = reckon_ipc_types::layout::as_bytes(sample) {
+                recorder.record(topic, bytes, sample.header(), reckon_kit::monotonic_ns());
+            }
+        })
+    }
+}
+
+struct Subscribe<'a>(&'a IpcNode);
+impl TopicVisitor for Subscribe<'_> {
+    type Output = anyhow::Result<Box<dyn Recordable>>;
+    fn visit<T: Sample>(self, topic: &'static Topic) -> Self::Output {
+        let subscriber =
+            TopicSubscriber::<T>::new(self.0, topic, SubscriberOptions::everything(topic))?;
+        Ok(Box::new(subscriber))
+    }
+}
+
+fn main() {
+    reckon_kit::logging::init();
+    let args = Args::parse();
+    if let Err(error) = run(&args) {
+        tracing::error!("{error:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    let prefix = args.common.prefix()?;
+    let dir = args
+        .dir
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("/tmp/reckon-{}/mcap", prefix.as_str())));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    for active in files::list_active(&dir) {
+        match files::salvage(&active) {
+            Ok(salvaged) => tracing::warn!(
+                messages = salvaged.messages,
+                "salvaged {} (left by a crash) into {}",
+                active.display(),
+                salvaged.path.display()
+            ),
+            Err(error) => tracing::error!(
+                "could not salvage {}: {error:#}; it is kept",
+                active.display()
+            ),
+        }
+    }
+    let existing = files::list_files(&dir);
+    let previous = files::last_seen(&existing);
+    if !previous.is_empty() {
+        tracing::info!(
+            streams = previous.len(),
+            "continuing after the {} files already in {}",
+            existing.len(),
+            dir.display()
+        );
+    }
+    let mut metadata = BTreeMap::new();
+    let mono = reckon_kit::monotonic_ns();
+    let wall = reckon_kit::clock::realtime_ns();
+    metadata.insert("reckon_version".into(), env!("CARGO_PKG_VERSION").into());
+    metadata.insert("iceoryx2_version".into(), "0.10.0".into());
+    metadata.insert(
+        "layout_fingerprint".into(),
+        format!("{:016x}", reckon_ipc_types::layout_fingerprint()),
+    );
+    metadata.insert("prefix".into(), prefix.as_str().into());
+    metadata.insert("monotonic_ns".into(), mono.to_string());
+    metadata.insert("realtime_ns".into(), wall.to_string());
+    metadata.insert(
+        "realtime_minus_monotonic_ns".into(),
+        (i128::from(wall) - i128::from(mono)).to_string(),
+    );
+    metadata.insert(
+        "log_time_clock".into(),
+        "CLOCK_MONOTONIC (add realtime_minus_monotonic_ns for wall time)".into(),
+    );
+    if let Some(path) = &args.robot_config {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        metadata.insert("robot_config".into(), text);
+    }
+    let options = FileOptions {
+        dir: dir.clone(),
+        max_file_bytes: args.max_file_mb.max(1) * 1024 * 1024,
+        max_file_ns: args.max_file_s.max(1) * 1_000_000_000,
+        chunk_bytes: 256 * 1024,
+        metadata,
+    };
+    let mut recorder = Recorder::new(
+        options,
+        &previous,
+        existing.len() as u32 + files::list_active(&dir).len() as u32,
+    );
+
+    let node = IpcNode::new(&prefix, "logger")?;
+    let mut subscribers = Vec::new();
+    for topic in TOPICS {
+        subscribers.push(reckon_ipc_types::registry::visit(topic, Subscribe(&node))?);
+    }
+    let mut heartbeat = HeartbeatPublisher::new(&node, "logger")?;
+    let waitset = node.waitset()?;
+    let mut guards = Vec::new();
+    for subscriber in &subscribers {
+        guards.push(
+            waitset
+                .attach_notification(subscriber.listener())
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?,
+        );
+    }
+    let tick = waitset
+        .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    // History first: what publishers still hold from before this start.
+    for subscriber in &subscribers {
+        subscriber.drain_into(&mut recorder)?;
+    }
+    let mut failure: Option<anyhow::Error> = None;
+    loop {
+        let result = waitset.wait_and_process_once(|id| {
+            for (guard, subscriber) in guards.iter().zip(&subscribers) {
+                if id.has_event_from(guard)
+                    && let Err(error) = subscriber.drain_into(&mut recorder)
+                {
+                    failure = Some(error);
+                }
+            }
+            if id.has_event_from(&tick) {
+                recorder.tick(reckon_kit::monotonic_ns());
+                let state = if recorder.stats.write_errors > 0 {
+                    heartbeat_state::DEGRADED
+                } else {
+                    heartbeat_state::RUNNING
+                };
+                if let Err(error) = heartbeat.beat(state) {
+                    tracing::warn!("heartbeat: {error:#}");
+                }
+            }
+            CallbackProgression::Continue
+        });
+        if let Some(error) = failure.take() {
+            recorder.finish_file();
+            return Err(error);
+        }
+        match reckon_kit::node::keep_running(result) {
+            Ok(true) => {}
+            Ok(false) => break,
+            Err(error) => {
+                recorder.finish_file();
+                return Err(error);
+            }
+        }
+    }
+    // Take what arrived during the stop, then finish the file.
+    for subscriber in &subscribers {
+        let _ = subscriber.drain_into(&mut recorder);
+    }
+    recorder.finish_file();
+    let stats = recorder.stats;
+    tracing::info!(
+        written = stats.written,
+        skipped = stats.skipped,
+        lost = stats.lost,
+        "logger stopped"
+    );
+    Ok(())
+}

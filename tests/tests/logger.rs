@@ -1,0 +1,187 @@
+//! The MCAP logger checked with an independent reader (PyPI `mcap` + `mcap-ros2-support`):
+//! every message decodes as published, and SIGKILLs leave no sequence gap in the union of files.
+
+use reckon_ipc_types::{HeadingSetpoint, registry};
+use reckon_kit::{TopicPublisher, monotonic_ns};
+use reckon_tests::{Harness, wait_until};
+use std::process::Command;
+use std::time::Duration;
+
+fn python() -> Command {
+    let python = std::env::var("RECKON_PYTHON").unwrap_or_else(|_| {
+        concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python").to_string()
+    });
+    assert!(
+        std::path::Path::new(&python).exists(),
+        "{python} is missing: run ./tests/run-all.sh"
+    );
+    Command::new(python)
+}
+
+fn check_files(harness: &Harness, dir: &std::path::Path) -> serde_json::Value {
+    let files: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path().display().to_string())
+        .collect();
+    assert!(
+        files.iter().all(|f| f.ends_with(".mcap")),
+        "only finished files remain: {files:?}"
+    );
+    assert!(!files.is_empty());
+    let mut check = python();
+    check
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/python/mcap_check.py"))
+        .args(&files);
+    let output = harness.run(check);
+    assert!(
+        output.status.success(),
+        "the independent reader failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&output.stdout).expect("JSON from mcap_check.py")
+}
+
+#[test]
+fn an_independent_reader_decodes_every_message_as_it_was_published() {
+    let harness = Harness::new("logger_decode", Duration::from_secs(120));
+    let dir = harness.dir.join("mcap");
+    let (_sim, _lines, _link) = harness.start_sim(&[]);
+    let mut logger = harness.command("reckon-logger");
+    logger.args(["--dir", &dir.display().to_string()]);
+    let logger = harness.spawn(logger);
+    let node = harness.node("test");
+    let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT).unwrap();
+    // Wait until the logger subscribes, then publish known samples.
+    let subscribed = wait_until(Duration::from_secs(10), || {
+        use iceoryx2::service::port_factory::PortFactory;
+        reckon_kit::topic::pubsub_service::<HeadingSetpoint>(
+            &node,
+            registry::SETPOINT,
+            reckon_kit::topic::Access::OpenOnly,
+        )
+        .is_ok_and(|s| s.dynamic_config().number_of_subscribers() > 0)
+    });
+    assert!(subscribed, "the logger never subscribed");
+    let mut published = Vec::new();
+    for i in 0..50u64 {
+        let sample = HeadingSetpoint {
+            yaw_rad: 0.01 * i as f64,
+            speed_mm_s: 100.0 + i as f64,
+            deadline_ns: 1_000 + i,
+            mode: (i % 3) as u8,
+            ..HeadingSetpoint::default()
+        };
+        let header = setpoints.publish(sample, monotonic_ns()).unwrap();
+        published.push((header.sequence, sample));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    harness.signal(logger, nix::sys::signal::Signal::SIGTERM);
+    assert!(
+        harness
+            .wait_exit(logger, Duration::from_secs(10))
+            .is_some_and(|s| s.success()),
+        "the logger ends cleanly on SIGTERM"
+    );
+    let report = check_files(&harness, &dir);
+    let decoded = report["setpoints"].as_array().unwrap();
+    assert_eq!(decoded.len(), published.len(), "{report}");
+    for (row, (sequence, sample)) in decoded.iter().zip(&published) {
+        assert_eq!(row["sequence"], *sequence);
+        assert_eq!(row["yaw_rad"].as_f64().unwrap(), sample.yaw_rad);
+        assert_eq!(row["speed_mm_s"].as_f64().unwrap(), sample.speed_mm_s);
+        assert_eq!(row["deadline_ns"], sample.deadline_ns);
+        assert_eq!(row["mode"], sample.mode);
+    }
+    assert!(
+        report["counts"]["/sim/truth"].as_u64().unwrap() > 20,
+        "{report}"
+    );
+    assert_eq!(report["counts"], report["decoded"], "every message decoded");
+}
+
+#[test]
+fn three_sigkills_of_the_logger_in_a_30_s_run_leave_no_sequence_gap() {
+    let harness = Harness::new("logger_sigkill", Duration::from_secs(180));
+    let dir = harness.dir.join("mcap");
+    let config = format!(
+        r#"log_dir = "{log}"
+
+[services.simulator]
+command = "reckon-sim"
+args = ["--link", "{{run_dir}}/create2"]
+
+[services.serial-driver]
+command = "reckon-serial-driver"
+args = ["--port", "{{run_dir}}/create2"]
+depends_on = ["simulator"]
+
+[services.odometry]
+command = "reckon-odometry"
+args = ["--fresh", "--checkpoint", "{{run_dir}}/odometry.checkpoint"]
+depends_on = ["serial-driver"]
+
+[services.logger]
+command = "reckon-logger"
+args = ["--dir", "{dir}"]
+backoff_initial_ms = 20
+backoff_jitter = 0.0
+stop_timeout_ms = 5000
+"#,
+        log = harness.dir.join("log").display(),
+        dir = dir.display()
+    );
+    let config = harness.write_file("stack.toml", &config);
+    let mut daemon = harness.command("reckond");
+    daemon.arg(&config);
+    let daemon = harness.spawn(daemon);
+    let logger_pid = || {
+        harness
+            .service_status("logger")
+            .filter(|r| r["state"] == "running")
+            .and_then(|r| r["pid"].as_u64())
+    };
+    assert!(wait_until(Duration::from_secs(20), || logger_pid()
+        .is_some()
+        && harness
+            .service_status("odometry")
+            .is_some_and(|r| r["state"] == "running")));
+    let start = std::time::Instant::now();
+    for kill in 1..=3u64 {
+        while start.elapsed() < Duration::from_secs(7 * kill) {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let pid = logger_pid().expect("logger running");
+        harness.signal(pid as u32, nix::sys::signal::Signal::SIGKILL);
+        assert!(
+            wait_until(Duration::from_secs(10), || logger_pid()
+                .is_some_and(|p| p != pid)),
+            "logger restarted after kill {kill}"
+        );
+    }
+    while start.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    harness.signal(daemon, nix::sys::signal::Signal::SIGTERM);
+    assert!(
+        harness.wait_exit(daemon, Duration::from_secs(30)).is_some(),
+        "the daemon stops"
+    );
+    let report = check_files(&harness, &dir);
+    assert!(
+        report["files"].as_array().unwrap().len() >= 4,
+        "{}",
+        report["files"]
+    );
+    assert_eq!(
+        report["gaps"],
+        serde_json::json!({}),
+        "sequence gaps: {}",
+        report["gaps"]
+    );
+    let sensors = report["counts"]["/create2/sensors"].as_u64().unwrap();
+    // 30 s at 66.7 Hz; the stack started a little before the clock did.
+    assert!(sensors > 1800, "sensor frames recorded: {sensors}");
+    assert!(report["poses_in_frame"].as_u64().unwrap() > 1800);
+}
