@@ -3,12 +3,11 @@
 
 use anyhow::Context;
 use clap::Parser;
-use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use reckon_ipc_types::registry::TopicVisitor;
 use reckon_ipc_types::{Sample, TOPICS, Topic, heartbeat_state};
 use reckon_kit::topic::SubscriberOptions;
-use reckon_kit::{CommonArgs, HeartbeatPublisher, Ipc, IpcNode, TopicSubscriber};
+use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicSubscriber};
 use reckon_logger::files::{self, FileOptions};
 use reckon_logger::recorder::Recorder;
 use std::collections::BTreeMap;
@@ -36,17 +35,15 @@ struct Args {
     robot_config: Option<PathBuf>,
 }
 
+/// How often the logger drains its queues.
+const BATCH_PERIOD: std::time::Duration = std::time::Duration::from_millis(50);
+
 /// A subscriber of any topic, as the logger sees it.
 trait Recordable {
-    fn listener(&self) -> &Listener<Ipc>;
     fn drain_into(&self, recorder: &mut Recorder) -> anyhow::Result<usize>;
 }
 
 impl<T: Sample> Recordable for TopicSubscriber<T> {
-    fn listener(&self) -> &Listener<Ipc> {
-        TopicSubscriber::listener(self)
-    }
-
     fn drain_into(&self, recorder: &mut Recorder) -> anyhow::Result<usize> {
         let topic = self.topic();
         self.drain(|sample| {
@@ -151,18 +148,14 @@ fn run(args: &Args) -> anyhow::Result<()> {
         subscribers.push(reckon_ipc_types::registry::visit(topic, Subscribe(&node))?);
     }
     let mut heartbeat = HeartbeatPublisher::new(&node, "logger")?;
+    // The logger is not on the control path: it wakes every 50 ms and drains every queue in
+    // one batch (each holds 5 s), instead of once per sample on ~10 topics: a tenth of the
+    // wake-ups, the same data.
     let waitset = node.waitset()?;
-    let mut guards = Vec::new();
-    for subscriber in &subscribers {
-        guards.push(
-            waitset
-                .attach_notification(subscriber.listener())
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?,
-        );
-    }
-    let tick = waitset
-        .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
+    let batch = waitset
+        .attach_interval(BATCH_PERIOD)
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut next_heartbeat_ns = 0u64;
     // History first: what publishers still hold from before this start.
     for subscriber in &subscribers {
         subscriber.drain_into(&mut recorder)?;
@@ -170,15 +163,18 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let mut failure: Option<anyhow::Error> = None;
     loop {
         let result = waitset.wait_and_process_once(|id| {
-            for (guard, subscriber) in guards.iter().zip(&subscribers) {
-                if id.has_event_from(guard)
-                    && let Err(error) = subscriber.drain_into(&mut recorder)
-                {
+            if !id.has_event_from(&batch) {
+                return CallbackProgression::Continue;
+            }
+            for subscriber in &subscribers {
+                if let Err(error) = subscriber.drain_into(&mut recorder) {
                     failure = Some(error);
                 }
             }
-            if id.has_event_from(&tick) {
-                recorder.tick(reckon_kit::monotonic_ns());
+            let now = reckon_kit::monotonic_ns();
+            recorder.tick(now);
+            if now >= next_heartbeat_ns {
+                next_heartbeat_ns = now + reckon_kit::heartbeat::HEARTBEAT_PERIOD.as_nanos() as u64;
                 let state = if recorder.stats.write_errors > 0 {
                     heartbeat_state::DEGRADED
                 } else {

@@ -4,6 +4,7 @@
 mod accuracy;
 mod control;
 mod daemon;
+mod logging;
 mod serial;
 mod stats;
 
@@ -26,6 +27,8 @@ enum Command {
     Accuracy,
     /// Heading controller: Test 1 open vs closed loop, 90° step turn (offline).
     Controller,
+    /// Logger throughput, CPU at the stack's rate, file size per hour.
+    Logger,
     /// OI stream decoder throughput.
     Decoder,
     /// Serial driver latency: frame's last byte on the pty → published sample.
@@ -84,6 +87,7 @@ fn main() -> anyhow::Result<()> {
             );
         }
         Command::Controller => println!("{}", control::report()),
+        Command::Logger => println!("{}", logging::report(&bin_dir())?),
         Command::Decoder => println!("{}", serial::decoder_throughput()),
         Command::SerialLatency { frames } => {
             println!("{}", serial::driver_latency(&bin_dir(), frames)?)
@@ -102,6 +106,8 @@ fn main() -> anyhow::Result<()> {
             let latency = serial::driver_latency(&bin_dir(), 2000)?;
             eprintln!("[3/3] restart latency (100 kills) and idle CPU");
             let restart = daemon::restart_latency(&bin_dir(), 100, 10.0)?;
+            eprintln!("[4/4] logger throughput and CPU at the stack's rate (20 s)");
+            let logger = logging::report(&bin_dir())?;
             let report = format!(
                 "# reckon benchmarks\n\nWritten by `cargo run --release -p reckon-bench -- all` on {}. \
 Machine: {}. These machines are shared and noisy: figures vary between runs; tests never assert them.\n\n\
@@ -127,7 +133,8 @@ with 2° noise) and the controller core in one loop, offline.\n\n{controller}\n\
 ## Serial driver latency\n\nThe benchmark plays the robot on a pty: it writes a stream frame, waits 0.3 ms, \
 stamps CLOCK_MONOTONIC and writes the frame's last byte; `reckon-serial-driver` decodes it and publishes \
 `create2/sensors`; the benchmark's WaitSet wakes on the sample. Frames every 5 ms.\n\n{latency}\n\n\
-## Supervision: restart latency and idle CPU\n\n{restart}\n",
+## Supervision: restart latency and idle CPU\n\n{restart}\n\n\
+## MCAP logger\n\n`reckon-bench logger`.\n\n{logger}\n",
                 reckon_kit::clock::realtime_ns() / 1_000_000_000,
                 machine()
             );
