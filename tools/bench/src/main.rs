@@ -135,7 +135,10 @@ stamps CLOCK_MONOTONIC and writes the frame's last byte; `reckon-serial-driver` 
 `create2/sensors`; the benchmark's WaitSet wakes on the sample. Frames every 5 ms.\n\n{latency}\n\n\
 ## Supervision: restart latency and idle CPU\n\n{restart}\n\n\
 ## MCAP logger\n\n`reckon-bench logger`.\n\n{logger}\n",
-                reckon_kit::clock::realtime_ns() / 1_000_000_000,
+                format!(
+                    "{} UTC",
+                    reckon_logger::files::utc_stamp(reckon_kit::clock::realtime_ns())
+                ),
                 machine()
             );
             std::fs::write(&write, report)?;
