@@ -108,6 +108,10 @@ fn main() -> anyhow::Result<()> {
             let restart = daemon::restart_latency(&bin_dir(), 100, 10.0)?;
             eprintln!("[4/4] logger throughput and CPU at the stack's rate (20 s)");
             let logger = logging::report(&bin_dir())?;
+            let stamp = format!(
+                "{} UTC",
+                reckon_logger::files::utc_stamp(reckon_kit::clock::realtime_ns())
+            );
             let report = format!(
                 "# reckon benchmarks\n\nWritten by `cargo run --release -p reckon-bench -- all` on {}. \
 Machine: {}. These machines are shared and noisy: figures vary between runs; tests never assert them.\n\n\
@@ -135,10 +139,7 @@ stamps CLOCK_MONOTONIC and writes the frame's last byte; `reckon-serial-driver` 
 `create2/sensors`; the benchmark's WaitSet wakes on the sample. Frames every 5 ms.\n\n{latency}\n\n\
 ## Supervision: restart latency and idle CPU\n\n{restart}\n\n\
 ## MCAP logger\n\n`reckon-bench logger`.\n\n{logger}\n",
-                format!(
-                    "{} UTC",
-                    reckon_logger::files::utc_stamp(reckon_kit::clock::realtime_ns())
-                ),
+                stamp,
                 machine()
             );
             std::fs::write(&write, report)?;
