@@ -29,6 +29,28 @@ pub const COUNTS_PER_MM: f64 = COUNTS_PER_WHEEL_REV / (core::f64::consts::PI * W
 /// (The paper's Eq. 2 gives 9.226 "counts/rad", which is counts per degree.)
 pub const DIFF_COUNTS_PER_RAD: f64 = COUNTS_PER_MM * WHEEL_BASE_MM;
 
+/// The seed paper's Table I test runs: (commanded speed [mm/s], time [s]).
+pub const TABLE_1_RUNS: [(f64, f64); 7] = [
+    (75.0, 65.0),
+    (75.0, 65.0),
+    (100.0, 41.0),
+    (100.0, 52.0),
+    (50.0, 91.0),
+    (50.0, 90.0),
+    (150.0, 39.0),
+];
+
+/// Wraps an angle to (−π, π].
+pub fn wrap_angle(angle_rad: f64) -> f64 {
+    let mut wrapped = angle_rad % core::f64::consts::TAU;
+    if wrapped > core::f64::consts::PI {
+        wrapped -= core::f64::consts::TAU;
+    } else if wrapped <= -core::f64::consts::PI {
+        wrapped += core::f64::consts::TAU;
+    }
+    wrapped
+}
+
 /// Signed difference of two readings of a wrapping 16-bit counter.
 #[inline]
 pub const fn encoder_delta(current: u16, previous: u16) -> i16 {

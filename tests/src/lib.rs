@@ -245,35 +245,15 @@ fn kill_group(child: &mut Child) {
 }
 
 fn shm_files(prefix: &str) -> Vec<String> {
-    let mut names = Vec::new();
-    for dir in [
-        "/dev/shm",
-        "/tmp/iceoryx2/nodes",
-        "/tmp/iceoryx2/services",
-        "/tmp/iceoryx2",
-    ] {
-        if let Ok(entries) = std::fs::read_dir(dir) {
-            for entry in entries.flatten() {
-                let name = entry.file_name().to_string_lossy().to_string();
-                if name.starts_with(prefix) {
-                    names.push(format!("{dir}/{name}"));
-                }
-            }
-        }
-    }
-    names
+    reckon_kit::node::prefix_files(prefix)
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect()
 }
 
 /// Removes every file of `prefix` from `/dev/shm` and iceoryx2's root folder.
 pub fn remove_shm(prefix: &str) {
-    for path in shm_files(prefix) {
-        let path = Path::new(&path);
-        if path.is_dir() {
-            let _ = std::fs::remove_dir_all(path);
-        } else {
-            let _ = std::fs::remove_file(path);
-        }
-    }
+    reckon_kit::node::remove_prefix_files(prefix);
 }
 
 /// Lines of a child's output, read on a thread so a wait can time out.

@@ -57,12 +57,51 @@ fn pid_alive(pid: u32) -> bool {
         && !std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| s.contains(") Z "))
 }
 
+/// The rest of the stack, for the tests that kill every service.
+fn whole_stack(harness: &Harness) -> String {
+    format!(
+        r#"
+[services.odometry]
+command = "reckon-odometry"
+args = ["--checkpoint", "{{run_dir}}/odometry.checkpoint", "--fresh-on-first-start"]
+depends_on = ["serial-driver"]
+backoff_initial_ms = 0
+backoff_max_ms = 0
+backoff_jitter = 0.0
+max_restarts = 20
+
+[services.heading-controller]
+command = "reckon-heading-controller"
+depends_on = ["odometry"]
+backoff_initial_ms = 0
+backoff_max_ms = 0
+backoff_jitter = 0.0
+max_restarts = 20
+
+[services.logger]
+command = "reckon-logger"
+args = ["--dir", "{dir}/mcap"]
+backoff_initial_ms = 0
+backoff_max_ms = 0
+backoff_jitter = 0.0
+max_restarts = 20
+"#,
+        dir = harness.dir.display()
+    )
+}
+
 #[test]
 fn restarts_each_sigkilled_service_and_reports_its_restart_latency() {
-    let harness = Harness::new("daemon_sigkill", Duration::from_secs(120));
-    let config = stack_config(&harness, "");
+    let harness = Harness::new("daemon_sigkill", Duration::from_secs(150));
+    let config = stack_config(&harness, &whole_stack(&harness));
     start_daemon(&harness, &config);
-    for service in ["serial-driver", "simulator"] {
+    for service in [
+        "serial-driver",
+        "odometry",
+        "heading-controller",
+        "logger",
+        "simulator",
+    ] {
         wait_running(&harness, "serial-driver");
         let before = wait_running(&harness, service);
         let pid = before["pid"].as_u64().unwrap() as u32;
@@ -81,6 +120,10 @@ fn restarts_each_sigkilled_service_and_reports_its_restart_latency() {
         assert_eq!(row["last_exit_signal"], 9, "{row}");
         let latency_us = row["last_restart_latency_us"].as_u64().unwrap();
         assert!(latency_us > 0, "restart latency recorded: {row}");
+        eprintln!(
+            "{service}: restarted, restart latency {:.1} ms",
+            latency_us as f64 / 1000.0
+        );
     }
 }
 

@@ -3,16 +3,7 @@
 
 use reckon_ipc_types::constants::{MAX_WHEEL_SPEED_MM_S, WHEEL_BASE_MM};
 
-/// Wraps an angle to (−π, π].
-pub fn wrap_angle(angle_rad: f64) -> f64 {
-    let mut wrapped = angle_rad % core::f64::consts::TAU;
-    if wrapped > core::f64::consts::PI {
-        wrapped -= core::f64::consts::TAU;
-    } else if wrapped <= -core::f64::consts::PI {
-        wrapped += core::f64::consts::TAU;
-    }
-    wrapped
-}
+pub use reckon_ipc_types::constants::wrap_angle;
 
 /// Gains and limits. The defaults come from the tuning run in `reckon-bench controller`.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]

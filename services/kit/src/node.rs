@@ -130,6 +130,37 @@ pub fn keep_running(result: Result<WaitSetRunResult, WaitSetRunError>) -> anyhow
     }
 }
 
+/// Where iceoryx2 keeps a prefix's files: shared memory and its root folder.
+const RESOURCE_DIRS: &[&str] = &[
+    "/dev/shm",
+    "/tmp/iceoryx2/nodes",
+    "/tmp/iceoryx2/services",
+    "/tmp/iceoryx2",
+];
+
+/// Every file and folder of `prefix` in `/dev/shm` and iceoryx2's root folder.
+pub fn prefix_files(prefix: &str) -> Vec<std::path::PathBuf> {
+    let mut found = Vec::new();
+    for dir in RESOURCE_DIRS {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for entry in entries.flatten() {
+                if entry.file_name().to_string_lossy().starts_with(prefix) {
+                    found.push(entry.path());
+                }
+            }
+        }
+    }
+    found
+}
+
+/// Removes every file of `prefix` (for tests and benchmarks, after their processes ended; a
+/// 16-byte `…global_mgmt` file per prefix is never removed by iceoryx2 itself).
+pub fn remove_prefix_files(prefix: &str) {
+    for path in prefix_files(prefix) {
+        let _ = std::fs::remove_file(&path).or_else(|_| std::fs::remove_dir_all(&path));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -3,16 +3,7 @@
 
 use reckon_ipc_types::constants::WHEEL_BASE_MM;
 
-/// Wraps an angle to (−π, π].
-pub fn wrap_angle(angle_rad: f64) -> f64 {
-    let mut wrapped = angle_rad % core::f64::consts::TAU;
-    if wrapped > core::f64::consts::PI {
-        wrapped -= core::f64::consts::TAU;
-    } else if wrapped <= -core::f64::consts::PI {
-        wrapped += core::f64::consts::TAU;
-    }
-    wrapped
-}
+pub use reckon_ipc_types::constants::wrap_angle;
 
 /// Centre distance [mm] and heading change [rad] of wheel travels `left_mm`, `right_mm`:
 /// ds = (ΔL + ΔR)/2, Δθ = (ΔR − ΔL)/b.

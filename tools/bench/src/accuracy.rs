@@ -8,16 +8,7 @@ use reckon_odometry::kinematics::{paper_step, wrap_angle};
 use reckon_sim::rng::Rng;
 use reckon_sim::world::{World, WorldParams};
 
-/// The paper's Table I: (speed [mm/s], time [s]).
-pub const TABLE_1: [(f64, f64); 7] = [
-    (75.0, 65.0),
-    (75.0, 65.0),
-    (100.0, 41.0),
-    (100.0, 52.0),
-    (50.0, 91.0),
-    (50.0, 90.0),
-    (150.0, 39.0),
-];
+pub use reckon_ipc_types::constants::TABLE_1_RUNS as TABLE_1;
 
 /// The conditions of every run.
 #[derive(Debug, Clone, Copy)]

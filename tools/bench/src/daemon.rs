@@ -52,20 +52,7 @@ impl Drop for Stack {
         }
         let _ = self.child.kill();
         let _ = self.child.wait();
-        for dir in ["/dev/shm", "/tmp/iceoryx2/services", "/tmp/iceoryx2/nodes"] {
-            if let Ok(entries) = std::fs::read_dir(dir) {
-                for entry in entries.flatten() {
-                    if entry
-                        .file_name()
-                        .to_string_lossy()
-                        .starts_with(&self.prefix)
-                    {
-                        let _ = std::fs::remove_file(entry.path())
-                            .or_else(|_| std::fs::remove_dir_all(entry.path()));
-                    }
-                }
-            }
-        }
+        reckon_kit::node::remove_prefix_files(&self.prefix);
         let _ = std::fs::remove_dir_all(&self.dir);
         let _ = std::fs::remove_dir_all(format!("/tmp/reckon-{}", self.prefix));
     }

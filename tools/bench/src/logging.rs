@@ -130,16 +130,7 @@ pub fn at_stack_rate(bin_dir: &Path, seconds: f64) -> anyhow::Result<(f64, f64, 
         nix::sys::signal::Signal::SIGTERM,
     );
     let _ = daemon.wait();
-    for shm in ["/dev/shm", "/tmp/iceoryx2/services", "/tmp/iceoryx2/nodes"] {
-        if let Ok(entries) = std::fs::read_dir(shm) {
-            for entry in entries.flatten() {
-                if entry.file_name().to_string_lossy().starts_with(&prefix) {
-                    let _ = std::fs::remove_file(entry.path())
-                        .or_else(|_| std::fs::remove_dir_all(entry.path()));
-                }
-            }
-        }
-    }
+    reckon_kit::node::remove_prefix_files(&prefix);
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(format!("/tmp/reckon-{prefix}"));
     let cpu = match (cpu_before, cpu_after) {

@@ -154,20 +154,7 @@ pub fn driver_latency(bin_dir: &Path, frames: u32) -> anyhow::Result<String> {
     let _ = child.kill();
     let _ = child.wait();
     drop(node);
-    for dir in ["/dev/shm", "/tmp/iceoryx2/services", "/tmp/iceoryx2/nodes"] {
-        if let Ok(entries) = std::fs::read_dir(dir) {
-            for entry in entries.flatten() {
-                if entry
-                    .file_name()
-                    .to_string_lossy()
-                    .starts_with(&prefix_text)
-                {
-                    let _ = std::fs::remove_file(entry.path())
-                        .or_else(|_| std::fs::remove_dir_all(entry.path()));
-                }
-            }
-        }
-    }
+    reckon_kit::node::remove_prefix_files(&prefix_text);
     let lost = frames as usize - published_us.len();
     let published = summarise(&mut published_us);
     let received = summarise(&mut received_us);

@@ -133,15 +133,25 @@ impl TopicVisitor for Echo<'_> {
                 0
             },
         };
-        let subscriber = TopicSubscriber::<T>::open_existing(self.node, topic, options)
-            .map_err(|_| {
-                anyhow!(
-                    "no publisher on {}: the topic does not exist under prefix {:?} (is the stack running?)",
-                    topic.name,
-                    self.node.prefix.as_str()
-                )
-            })?;
         let timeout = Duration::from_secs_f64(self.args.timeout_s.max(0.001));
+        // Like `ros2 topic echo`, wait (up to the timeout) for the topic to appear: a tool
+        // started together with the stack should not fail for being a few ms early.
+        let appear_by = Instant::now() + timeout;
+        let subscriber = loop {
+            match TopicSubscriber::<T>::open_existing(self.node, topic, options) {
+                Ok(subscriber) => break subscriber,
+                Err(_) if Instant::now() < appear_by => {
+                    std::thread::sleep(Duration::from_millis(20))
+                }
+                Err(_) => {
+                    return Err(anyhow!(
+                        "no publisher on {}: the topic does not exist under prefix {:?} (is the stack running?)",
+                        topic.name,
+                        self.node.prefix.as_str()
+                    ));
+                }
+            }
+        };
         let waitset = reckon_kit::node::waitset()?;
         let guard = waitset
             .attach_deadline(subscriber.listener(), timeout)

@@ -8,16 +8,7 @@ use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber, monotonic_ns};
 use std::time::Duration;
 
-/// The paper's Table I: (speed [mm/s], time [s]).
-const TABLE_1: [(f64, f64); 7] = [
-    (75.0, 65.0),
-    (75.0, 65.0),
-    (100.0, 41.0),
-    (100.0, 52.0),
-    (50.0, 91.0),
-    (50.0, 90.0),
-    (150.0, 39.0),
-];
+use reckon_ipc_types::constants::TABLE_1_RUNS as TABLE_1;
 
 #[derive(Debug, clap::Args)]
 pub struct DriveArgs {
@@ -195,7 +186,7 @@ impl Session {
                 self.stop();
                 return Ok(false);
             };
-            let error = reckon_heading_controller_wrap(yaw_rad - pose.yaw_rad);
+            let error = reckon_ipc_types::constants::wrap_angle(yaw_rad - pose.yaw_rad);
             if error.abs() < 1f64.to_radians() && pose.yaw_rate_rad_s.abs() < 0.05 {
                 let since = *settled_since.get_or_insert(monotonic_ns());
                 if monotonic_ns() - since > 400_000_000 {
@@ -225,10 +216,6 @@ impl Session {
     }
 }
 
-fn reckon_heading_controller_wrap(angle: f64) -> f64 {
-    angle.sin().atan2(angle.cos())
-}
-
 pub fn drive(prefix: &Prefix, args: &DriveArgs) -> anyhow::Result<()> {
     let mut session = Session::new(prefix)?;
     if let Some(side_m) = args.square {
@@ -251,7 +238,7 @@ pub fn drive(prefix: &Prefix, args: &DriveArgs) -> anyhow::Result<()> {
             )? {
                 bail!("interrupted");
             }
-            heading = reckon_heading_controller_wrap(heading + turn);
+            heading = reckon_ipc_types::constants::wrap_angle(heading + turn);
             if !session.turn(heading)? {
                 bail!("interrupted");
             }

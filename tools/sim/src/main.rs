@@ -85,16 +85,7 @@ struct Args {
     table1_test: Option<u8>,
 }
 
-/// The paper's Table I: (speed [mm/s], time [s]).
-const TABLE_1: [(f64, f64); 7] = [
-    (75.0, 65.0),
-    (75.0, 65.0),
-    (100.0, 41.0),
-    (100.0, 52.0),
-    (50.0, 91.0),
-    (50.0, 90.0),
-    (150.0, 39.0),
-];
+use reckon_ipc_types::constants::TABLE_1_RUNS as TABLE_1;
 
 /// Link faults active now, from flags or from `sim/faults`.
 #[derive(Debug, Default)]

@@ -235,13 +235,7 @@ impl World {
 impl World {
     /// The yaw wrapped to (−π, π].
     pub fn yaw_wrapped(&self) -> f64 {
-        let mut yaw = self.yaw_rad % core::f64::consts::TAU;
-        if yaw > core::f64::consts::PI {
-            yaw -= core::f64::consts::TAU;
-        } else if yaw <= -core::f64::consts::PI {
-            yaw += core::f64::consts::TAU;
-        }
-        yaw
+        reckon_ipc_types::constants::wrap_angle(self.yaw_rad)
     }
 }
 
