@@ -117,3 +117,17 @@ fn list_shows_every_registered_topic_and_a_live_publisher() {
     });
     assert!(found, "reckon list did not show the publisher");
 }
+
+#[test]
+fn hz_measures_the_simulators_66_hz_truth_without_gaps() {
+    let harness = Harness::new("hz", Duration::from_secs(60));
+    harness.start_sim(&[]);
+    let (ok, stdout, stderr) = harness.reckon(&["hz", "sim/truth", "--window-s", "2", "--json"]);
+    assert!(ok, "{stderr}");
+    let report: serde_json::Value = serde_json::from_str(stdout.trim()).expect("JSON");
+    let rate = report["rate_hz"].as_f64().unwrap();
+    // A correctness check (the 15 ms stream), not a timing limit: the band is wide.
+    assert!((40.0..90.0).contains(&rate), "{report}");
+    assert_eq!(report["gaps"], 0, "{report}");
+    assert!(report["samples"].as_u64().unwrap() > 60);
+}

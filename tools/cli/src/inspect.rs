@@ -337,3 +337,111 @@ pub fn publish(prefix: &Prefix, args: &PubArgs) -> anyhow::Result<()> {
     let node = tool_node(prefix, "pub")?;
     registry::visit(topic, Publish { node: &node, args })
 }
+
+#[derive(Debug, clap::Args)]
+pub struct HzArgs {
+    /// Topic name, e.g. `create2/sensors`.
+    topic: String,
+    /// Measure for this long [s].
+    #[arg(long, default_value_t = 5.0)]
+    window_s: f64,
+    /// One JSON object instead of the text.
+    #[arg(long)]
+    json: bool,
+}
+
+struct Hz<'a> {
+    node: &'a IpcNode,
+    args: &'a HzArgs,
+}
+
+impl TopicVisitor for Hz<'_> {
+    type Output = anyhow::Result<()>;
+    fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
+        let window = Duration::from_secs_f64(self.args.window_s.clamp(0.1, 3600.0));
+        let subscriber = TopicSubscriber::<T>::open_existing(
+            self.node,
+            topic,
+            SubscriberOptions {
+                buffer_size: reckon_kit::topic::max_buffer_size(topic),
+                history: 0,
+            },
+        )
+        .map_err(|_| {
+            anyhow!(
+                "no publisher on {}: the topic does not exist under prefix {:?}",
+                topic.name,
+                self.node.prefix.as_str()
+            )
+        })?;
+        let waitset = reckon_kit::node::waitset()?;
+        let _guard = waitset
+            .attach_notification(subscriber.listener())
+            .map_err(|e| anyhow!("{e:?}"))?;
+        let mut stamps: Vec<u64> = Vec::new();
+        let mut last_sequence: Option<u64> = None;
+        let mut gaps = 0u64;
+        let end = Instant::now() + window;
+        while Instant::now() < end {
+            let left = end.saturating_duration_since(Instant::now());
+            let result =
+                waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, left);
+            if !reckon_kit::node::keep_running(result)? {
+                break;
+            }
+            subscriber.drain(|sample| {
+                let header = sample.header();
+                stamps.push(header.published_ns);
+                // A sequence that goes back is a restarted (or another) publisher, not a gap.
+                if let Some(previous) = last_sequence.replace(header.sequence)
+                    && header.sequence > previous + 1
+                {
+                    gaps += header.sequence - previous - 1;
+                }
+            })?;
+        }
+        if stamps.len() < 2 {
+            bail!(
+                "{} samples on {} in {:.1} s: too few to measure a rate",
+                stamps.len(),
+                topic.name,
+                window.as_secs_f64()
+            );
+        }
+        let mut periods_ms: Vec<f64> = stamps
+            .windows(2)
+            .map(|w| (w[1].saturating_sub(w[0])) as f64 / 1e6)
+            .collect();
+        let mean = periods_ms.iter().sum::<f64>() / periods_ms.len() as f64;
+        let jitter = (periods_ms.iter().map(|p| (p - mean).powi(2)).sum::<f64>()
+            / periods_ms.len() as f64)
+            .sqrt();
+        periods_ms.sort_by(|a, b| a.total_cmp(b));
+        let rate = 1000.0 / mean;
+        let (min, max) = (periods_ms[0], periods_ms[periods_ms.len() - 1]);
+        if self.args.json {
+            println!(
+                "{}",
+                serde_json::json!({"topic": topic.name, "samples": stamps.len(), "rate_hz": rate, "min_period_ms": min, "max_period_ms": max, "jitter_ms": jitter, "gaps": gaps})
+            );
+        } else {
+            println!(
+                "{}: {rate:.2} Hz over {} samples (nominal {}), period min {min:.2} ms max {max:.2} ms, jitter (sd) {jitter:.2} ms, {gaps} missing by sequence",
+                topic.name,
+                stamps.len(),
+                if topic.rate_hz > 0.0 {
+                    format!("{:.1} Hz", topic.rate_hz)
+                } else {
+                    "on demand".into()
+                }
+            );
+        }
+        Ok(())
+    }
+}
+
+pub fn hz(prefix: &Prefix, args: &HzArgs) -> anyhow::Result<()> {
+    let topic = find_topic(&args.topic)?;
+    let node = tool_node(prefix, "hz")?;
+    registry::visit(topic, Hz { node: &node, args })
+}

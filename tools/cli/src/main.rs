@@ -31,6 +31,10 @@ enum Command {
     ///
     /// Example: reckon echo odometry/fused --count 5 --json
     Echo(inspect::EchoArgs),
+    /// Measure a topic's rate, period spread, jitter and sequence gaps.
+    ///
+    /// Example: reckon hz create2/sensors --window-s 10
+    Hz(inspect::HzArgs),
     /// Publish samples on a topic from JSON (fields left out are zero).
     ///
     /// Example: reckon pub control/setpoint '{"mode":1,"yaw_rad":0.5,"speed_mm_s":100}' --rate 10
@@ -86,6 +90,7 @@ fn main() {
         Command::List(args) => inspect::list(&prefix, &args),
         Command::Echo(args) => inspect::echo(&prefix, &args),
         Command::Pub(args) => inspect::publish(&prefix, &args),
+        Command::Hz(args) => inspect::hz(&prefix, &args),
         Command::Up(args) => stack::up(&prefix, &args),
         Command::Status(args) => stack::status(&prefix, &args),
         Command::Start(args) => stack::start(&prefix, &args),
