@@ -32,6 +32,14 @@ impl HeartbeatPublisher {
         Ok(heartbeat)
     }
 
+    /// Beats in `state`, logging (not returning) a failure: a lost beat is the daemon's to
+    /// notice, not a reason for the service to stop.
+    pub fn beat_or_warn(&mut self, state: u8) {
+        if let Err(error) = self.beat(state) {
+            tracing::warn!("heartbeat: {error:#}");
+        }
+    }
+
     /// Publishes one beat in `state` (see `heartbeat_state`).
     pub fn beat(&mut self, state: u8) -> anyhow::Result<()> {
         let sample = Heartbeat {

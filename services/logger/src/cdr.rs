@@ -112,19 +112,23 @@ pub fn log_schema() -> String {
     )
 }
 
+/// A planar pose as a point (or vector) at z = 0 and a quaternion about z.
+fn planar_pose(out: &mut CdrWriter, x_m: f64, y_m: f64, yaw_rad: f64) {
+    for value in [x_m, y_m, 0.0] {
+        out.f64(value);
+    }
+    let (sin, cos) = (0.5 * yaw_rad).sin_cos();
+    for value in [0.0, 0.0, sin, cos] {
+        out.f64(value);
+    }
+}
+
 /// A planar pose as `foxglove_msgs/msg/PoseInFrame` in frame `odom`.
 pub fn pose_in_frame(out: &mut CdrWriter, stamp_ns: u64, x_m: f64, y_m: f64, yaw_rad: f64) {
     out.start();
     out.time(stamp_ns);
     out.string("odom");
-    out.f64(x_m);
-    out.f64(y_m);
-    out.f64(0.0);
-    let (sin, cos) = (0.5 * yaw_rad).sin_cos();
-    out.f64(0.0);
-    out.f64(0.0);
-    out.f64(sin);
-    out.f64(cos);
+    planar_pose(out, x_m, y_m, yaw_rad);
 }
 
 /// The transform `odom → child` as `foxglove_msgs/msg/FrameTransform`.
@@ -140,14 +144,7 @@ pub fn frame_transform(
     out.time(stamp_ns);
     out.string("odom");
     out.string(child);
-    out.f64(x_m);
-    out.f64(y_m);
-    out.f64(0.0);
-    let (sin, cos) = (0.5 * yaw_rad).sin_cos();
-    out.f64(0.0);
-    out.f64(0.0);
-    out.f64(sin);
-    out.f64(cos);
+    planar_pose(out, x_m, y_m, yaw_rad);
 }
 
 /// A `foxglove_msgs/msg/Log` line.

@@ -206,9 +206,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
                 } else {
                     heartbeat_state::RUNNING
                 };
-                if let Err(error) = heartbeat.beat(state) {
-                    tracing::warn!("heartbeat: {error:#}");
-                }
+                heartbeat.beat_or_warn(state);
             }
             CallbackProgression::Continue
         });

@@ -235,9 +235,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     link_state::UP => heartbeat_state::RUNNING,
                     _ => heartbeat_state::DEGRADED,
                 };
-                if let Err(error) = heartbeat.beat(state) {
-                    tracing::warn!("heartbeat: {error:#}");
-                }
+                heartbeat.beat_or_warn(state);
             }
             arbiter.on_wheel_drop(shared.wheel_dropped.load(Ordering::Relaxed));
             let (left, right, reason) = arbiter.wheel_speeds(now);
