@@ -46,11 +46,7 @@ fn speed(truth: &SimTruth) -> f64 {
         .max(truth.right_speed_mm_s.abs())
 }
 
-fn drive_ahead(
-    harness: &Harness,
-    setpoints: &mut TopicPublisher<HeadingSetpoint>,
-    truth: &TopicSubscriber<SimTruth>,
-) {
+fn drive_ahead(setpoints: &mut TopicPublisher<HeadingSetpoint>, truth: &TopicSubscriber<SimTruth>) {
     let setpoint = HeadingSetpoint {
         mode: setpoint_mode::HOLD_HEADING,
         speed_mm_s: 200.0,
@@ -67,7 +63,6 @@ fn drive_ahead(
             .flatten()
             .is_some_and(|t| speed(&t) > 150.0)
     });
-    let _ = harness;
     assert!(moving, "the robot never drove");
 }
 
@@ -83,7 +78,7 @@ fn sigkill_of_the_controller_while_driving_stops_the_robot_within_the_dead_man_t
     )
     .unwrap();
     let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT).unwrap();
-    drive_ahead(&harness, &mut setpoints, &truth);
+    drive_ahead(&mut setpoints, &truth);
     std::thread::sleep(Duration::from_millis(500));
     let _ = truth.drain(|_| {});
     let killed_ns = monotonic_ns();
@@ -126,7 +121,7 @@ fn a_silent_estimator_makes_the_controller_command_a_stop_within_100_ms_of_its_l
     )
     .unwrap();
     let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT).unwrap();
-    drive_ahead(&harness, &mut setpoints, &truth);
+    drive_ahead(&mut setpoints, &truth);
     let mut last_pose_ns = 0;
     poses
         .drain(|p| last_pose_ns = last_pose_ns.max(p.header.published_ns))

@@ -20,11 +20,9 @@ fn all_of<T: reckon_ipc_types::Sample>(subscriber: &TopicSubscriber<T>) -> Vec<T
 }
 
 fn everything<T: reckon_ipc_types::Sample>(
-    harness: &Harness,
     node: &reckon_kit::IpcNode,
     topic: &'static reckon_ipc_types::Topic,
 ) -> TopicSubscriber<T> {
-    let _ = harness;
     TopicSubscriber::<T>::new(node, topic, SubscriberOptions::everything(topic))
         .expect("subscriber")
 }
@@ -123,7 +121,7 @@ fn keeps_publishing_and_counts_bad_frames_under_glitches_and_corruption() {
     ]);
     start_driver(&harness, &link);
     let node = harness.node("test");
-    let sensors = everything::<Create2Sensors>(&harness, &node, registry::CREATE2_SENSORS);
+    let sensors = everything::<Create2Sensors>(&node, registry::CREATE2_SENSORS);
     let mut commands =
         TopicPublisher::<WheelSpeedCommand>::new(&node, registry::WHEEL_SPEEDS).unwrap();
     wait_for_link_up(&sensors);
@@ -152,7 +150,7 @@ fn reconnects_by_itself_after_a_two_second_unplug() {
     let (_sim, _lines, link) = harness.start_sim(&["--unplug-at-s", "1.5", "--unplug-for-s", "2"]);
     let driver = start_driver(&harness, &link);
     let node = harness.node("test");
-    let sensors = everything::<Create2Sensors>(&harness, &node, registry::CREATE2_SENSORS);
+    let sensors = everything::<Create2Sensors>(&node, registry::CREATE2_SENSORS);
     let mut states = Vec::new();
     let recovered = wait_until(Duration::from_secs(15), || {
         for sample in all_of(&sensors) {
@@ -185,7 +183,7 @@ fn wheels_stop_within_the_dead_man_timeout_after_commands_stop() {
         SubscriberOptions::LATEST,
     )
     .unwrap();
-    let truth = everything::<SimTruth>(&harness, &node, registry::SIM_TRUTH);
+    let truth = everything::<SimTruth>(&node, registry::SIM_TRUTH);
     let mut commands =
         TopicPublisher::<WheelSpeedCommand>::new(&node, registry::WHEEL_SPEEDS).unwrap();
     wait_for_link_up(&sensors);

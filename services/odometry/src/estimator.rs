@@ -115,7 +115,7 @@ impl Estimator {
                 WheelGate::new(sample.right_encoder_counts, now),
             ]);
             self.last_sensor_ns = now;
-            return Some(self.estimates(now));
+            return Some(self.estimates());
         };
         let dt_s = now.saturating_sub(self.last_sensor_ns) as f64 * 1e-9;
         let gate_open = sample.bumper_pressed() || sample.wheel_dropped() || self.catching_up;
@@ -156,7 +156,7 @@ impl Estimator {
             self.speeds = (ds / 1000.0 / dt_s, dtheta / dt_s);
         }
         self.last_sensor_ns = now;
-        Some(self.estimates(now))
+        Some(self.estimates())
     }
 
     /// One compass sample.
@@ -242,7 +242,7 @@ impl Estimator {
         }
     }
 
-    fn estimates(&self, _now: u64) -> Estimates {
+    fn estimates(&self) -> Estimates {
         let dr = &self.dead_reckoning;
         // Dead reckoning carries no filter; its covariance is left at zero.
         let dead_reckoning = self.pose(

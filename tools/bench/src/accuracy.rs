@@ -1,7 +1,6 @@
 //! The accuracy benchmark: the simulator's physics and noise models and the estimator core in
 //! one process, reproducing the seven runs of the paper's Table I (offline, deterministic).
 
-use reckon_ipc_types::constants::COUNTS_PER_MM;
 use reckon_ipc_types::{Compass, Create2Sensors, link_state};
 use reckon_odometry::estimator::Estimator;
 use reckon_odometry::kinematics::{paper_step, wrap_angle};
@@ -160,7 +159,6 @@ pub fn run(index: usize, conditions: &Conditions) -> RunResult {
     let dr = (estimator.dead_reckoning.x_m, estimator.dead_reckoning.y_m);
     let ekf = (estimator.ekf.state[0], estimator.ekf.state[1]);
     let error = |p: (f64, f64)| ((p.0 - truth.0).powi(2) + (p.1 - truth.1).powi(2)).sqrt();
-    let _ = COUNTS_PER_MM;
     RunResult {
         actual_m: (truth.0.powi(2) + truth.1.powi(2)).sqrt(),
         theoretical_m: speed * seconds / 1000.0,
