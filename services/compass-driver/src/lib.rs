@@ -1,0 +1,12 @@
+//! # reckon-compass-driver
+//!
+//! The HMC5883L magnetometer: [`hmc5883l`] (the driver, generic over embedded-hal 1.0 `I2c`),
+//! [`sim_bus`] (I2C transactions over a Unix socket to the simulator), [`heading`] (calibration,
+//! declination, ENU yaw), [`fit`] (hard- and soft-iron calibration from a spin) and [`config`]
+//! (the `[compass]` table).
+
+pub mod config;
+pub mod fit;
+pub mod heading;
+pub mod hmc5883l;
+pub mod sim_bus;

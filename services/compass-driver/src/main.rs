@@ -1,0 +1,280 @@
+//! `reckon-compass-driver`: reads the HMC5883L at its output rate and publishes
+//! `compass/heading`. A missing device, a wrong chip or a failing bus is reported clearly and
+//! retried with backoff; the service keeps its heartbeat and never exits in a loop.
+
+use clap::Parser;
+use embedded_hal::i2c::I2c;
+use reckon_compass_driver::config::{self, Settings};
+use reckon_compass_driver::heading::compass_sample;
+use reckon_compass_driver::hmc5883l::{DriverError, Hmc5883l};
+use reckon_compass_driver::sim_bus::SimI2c;
+use reckon_ipc_types::{Compass, compass_flags, heartbeat_state, registry};
+use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// HMC5883L compass driver: publishes compass/heading at the sensor's output rate.
+///
+/// Example: reckon-compass-driver --config config/sim.toml --bus sim:/tmp/reckon-reckon_/i2c-1
+#[derive(Debug, Parser)]
+#[command(name = "reckon-compass-driver", version)]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Configuration file with a [compass] table (rate, gain, declination, calibration).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The bus: `sim:SOCKET` (the simulator) or an i2c-dev node such as /dev/i2c-1; overrides
+    /// `compass.bus`.
+    #[arg(long)]
+    bus: Option<String>,
+    /// Run the datasheet's self test once, print the result and exit (0 = passed).
+    #[arg(long)]
+    self_test: bool,
+}
+
+fn main() {
+    reckon_kit::logging::init();
+    let args = Args::parse();
+    let mut settings = match config::load(args.config.as_deref()) {
+        Ok(settings) => settings,
+        Err(error) => {
+            tracing::error!("{error}");
+            eprintln!("reckon-compass-driver: {error}");
+            std::process::exit(2);
+        }
+    };
+    if let Some(bus) = &args.bus {
+        settings.file.bus = bus.clone();
+    }
+    let result = match settings.file.bus.strip_prefix("sim:") {
+        Some(socket) => {
+            let socket = PathBuf::from(socket);
+            run(&args, &settings, || Ok(SimI2c::new(&socket)))
+        }
+        None => {
+            let node = settings.file.bus.clone();
+            run(&args, &settings, || {
+                linux_embedded_hal::I2cdev::new(&node)
+                    .map_err(|e| format!("cannot open {node}: {e}"))
+            })
+        }
+    };
+    if let Err(error) = result {
+        tracing::error!("{error:#}");
+        eprintln!("reckon-compass-driver: {error:#}");
+        std::process::exit(1);
+    }
+}
+
+/// Retry delays after a failed (re)configuration.
+const RETRY_INITIAL_MS: u64 = 100;
+const RETRY_MAX_MS: u64 = 1000;
+/// Consecutive failed reads after which the device is identified and configured again.
+const MAX_READ_FAILURES: u32 = 3;
+/// Periods without new data after which the device counts as stuck.
+const STUCK_AFTER_PERIODS: u64 = 5;
+/// A repeated error is logged again after this long.
+const REPEAT_LOG_NS: u64 = 10_000_000_000;
+
+fn run<I, E>(
+    args: &Args,
+    settings: &Settings,
+    mut open: impl FnMut() -> Result<I, String>,
+) -> anyhow::Result<()>
+where
+    I: I2c<Error = E>,
+    E: embedded_hal::i2c::Error + std::fmt::Display,
+{
+    if args.self_test {
+        let bus = open().map_err(anyhow::Error::msg)?;
+        let mut driver = Hmc5883l::new(bus);
+        let (x, y, z) = driver
+            .self_test(&settings.device, |ms| {
+                std::thread::sleep(Duration::from_millis(u64::from(ms)))
+            })
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        println!("self test passed: x {x}, y {y}, z {z} counts (limits 243..=575)");
+        return Ok(());
+    }
+
+    let prefix = args.common.prefix()?;
+    let stop = reckon_kit::signals::StopFlag::install()?;
+    let node = IpcNode::new(&prefix, "compass-driver")?;
+    let mut publisher = TopicPublisher::<Compass>::new(&node, registry::COMPASS_HEADING)?;
+    let mut heartbeat = HeartbeatPublisher::new(&node, "compass-driver")?;
+    if settings.heading.calibration.is_none() {
+        tracing::warn!(
+            "no [compass.calibration]: headings are published but marked not valid; run `reckon calibrate compass`"
+        );
+    }
+
+    let period_ns = (1e9 / settings.device.rate.hz()) as u64;
+    let mut driver: Option<Hmc5883l<I>> = None;
+    let mut overflow_count = 0u32;
+    let mut retry_ms = RETRY_INITIAL_MS;
+    let mut next_attempt_ns = 0u64;
+    let mut next_poll_ns = 0u64;
+    let mut last_data_ns = 0u64;
+    let mut read_failures = 0u32;
+    let mut next_heartbeat_ns = 0u64;
+    let mut last_error = (String::new(), 0u64);
+    let mut last_sample = Compass::default();
+
+    while !stop.is_set() {
+        let now = reckon_kit::monotonic_ns();
+        if now >= next_heartbeat_ns {
+            let state = if driver.is_some() {
+                heartbeat_state::RUNNING
+            } else {
+                heartbeat_state::DEGRADED
+            };
+            heartbeat.beat_or_warn(state);
+            next_heartbeat_ns = now + reckon_kit::heartbeat::HEARTBEAT_PERIOD.as_nanos() as u64;
+        }
+
+        match driver.as_mut() {
+            None if now >= next_attempt_ns => match connect(&mut open, settings) {
+                Ok(ready) => {
+                    tracing::info!(
+                        rate_hz = settings.device.rate.hz(),
+                        gain_lsb_per_gauss = settings.device.gain.lsb_per_gauss(),
+                        bus = %settings.file.bus,
+                        "HMC5883L configured, continuous mode"
+                    );
+                    driver = Some(ready);
+                    retry_ms = RETRY_INITIAL_MS;
+                    read_failures = 0;
+                    last_error.0.clear();
+                    last_data_ns = now;
+                    next_poll_ns = now + period_ns;
+                }
+                Err(message) => {
+                    log_error(
+                        &mut last_error,
+                        format!("{message}; retrying every {RETRY_MAX_MS} ms at most"),
+                        now,
+                    );
+                    publish_bus_error(&mut publisher, &last_sample, overflow_count, now);
+                    next_attempt_ns = now + retry_ms * 1_000_000;
+                    retry_ms = (retry_ms * 2).min(RETRY_MAX_MS);
+                }
+            },
+            Some(device) if now >= next_poll_ns => match device.read_if_ready() {
+                Ok(Some(reading)) => {
+                    read_failures = 0;
+                    last_data_ns = now;
+                    overflow_count = device.overflow_count;
+                    let mut sample = compass_sample(&reading, &settings.heading);
+                    sample.overflow_count = overflow_count;
+                    if reading.overflow {
+                        tracing::warn!(
+                            overflow_count,
+                            "HMC5883L overflow (−4096): field beyond ±{} Ga",
+                            reading.gain.range_gauss()
+                        );
+                    }
+                    publisher.publish(sample, now)?;
+                    last_sample = sample;
+                    // The next measurement is one period after this one; look a little early.
+                    next_poll_ns = now + period_ns - period_ns / 8;
+                }
+                Ok(None) => {
+                    if now - last_data_ns > STUCK_AFTER_PERIODS * period_ns {
+                        log_error(
+                            &mut last_error,
+                            format!(
+                                "HMC5883L: no new data for {} ms; configuring it again",
+                                (now - last_data_ns) / 1_000_000
+                            ),
+                            now,
+                        );
+                        driver = None;
+                        next_attempt_ns = now;
+                    } else {
+                        next_poll_ns = now + 1_000_000;
+                    }
+                }
+                Err(error) => {
+                    read_failures += 1;
+                    log_error(
+                        &mut last_error,
+                        format!("HMC5883L read failed: {error}"),
+                        now,
+                    );
+                    publish_bus_error(&mut publisher, &last_sample, overflow_count, now);
+                    if read_failures >= MAX_READ_FAILURES {
+                        driver = None;
+                        next_attempt_ns = now + retry_ms * 1_000_000;
+                    } else {
+                        next_poll_ns = now + 1_000_000;
+                    }
+                }
+            },
+            _ => {}
+        }
+
+        let wake_ns = match driver {
+            Some(_) => next_poll_ns,
+            None => next_attempt_ns,
+        }
+        .min(next_heartbeat_ns);
+        let now = reckon_kit::monotonic_ns();
+        if wake_ns > now {
+            std::thread::sleep(Duration::from_nanos(wake_ns - now));
+        }
+    }
+    heartbeat.beat_or_warn(heartbeat_state::STOPPING);
+    tracing::info!("compass driver stopping");
+    Ok(())
+}
+
+/// Opens the bus, identifies and configures the device (and self-tests it when asked).
+fn connect<I, E>(
+    open: &mut impl FnMut() -> Result<I, String>,
+    settings: &Settings,
+) -> Result<Hmc5883l<I>, String>
+where
+    I: I2c<Error = E>,
+    E: embedded_hal::i2c::Error + std::fmt::Display,
+{
+    let bus = open()?;
+    let mut driver = Hmc5883l::new(bus);
+    let describe = |error: DriverError<E>| format!("HMC5883L on {}: {error}", settings.file.bus);
+    if settings.file.self_test {
+        let (x, y, z) = driver
+            .self_test(&settings.device, |ms| {
+                std::thread::sleep(Duration::from_millis(u64::from(ms)))
+            })
+            .map_err(describe)?;
+        tracing::info!(x, y, z, "HMC5883L self test passed");
+    }
+    driver.configure(&settings.device).map_err(describe)?;
+    Ok(driver)
+}
+
+/// Logs `message` unless it repeats the last one within [`REPEAT_LOG_NS`].
+fn log_error(last: &mut (String, u64), message: String, now_ns: u64) {
+    if message != last.0 || now_ns >= last.1 + REPEAT_LOG_NS {
+        tracing::error!("{message}");
+        *last = (message, now_ns);
+    }
+}
+
+/// Publishes the last sample again, not valid and flagged: the bus failed.
+fn publish_bus_error(
+    publisher: &mut TopicPublisher<Compass>,
+    last: &Compass,
+    overflow_count: u32,
+    now_ns: u64,
+) {
+    let sample = Compass {
+        valid: 0,
+        flags: last.flags | compass_flags::BUS_ERROR,
+        overflow_count,
+        ..*last
+    };
+    if let Err(error) = publisher.publish(sample, now_ns) {
+        tracing::warn!("cannot publish: {error:#}");
+    }
+}
