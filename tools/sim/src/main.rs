@@ -2,8 +2,10 @@
 //!
 //! It serves the Open Interface (the same bytes a real robot sends and takes) on a pty whose
 //! stable path it prints, runs the differential-drive physics with seeded noise models, can
-//! inject link and encoder faults, and publishes ground truth on `sim/truth`.
+//! inject link and encoder faults, and publishes ground truth on `sim/truth`. It also serves a
+//! simulated HMC5883L compass on an I2C bus over a Unix socket, measuring the true yaw.
 
+mod i2c;
 mod pty;
 
 use anyhow::Context;
@@ -11,11 +13,13 @@ use clap::Parser;
 use reckon_ipc_types::{SimFault, SimTruth, heartbeat_state, registry, sim_fault_kind};
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
+use reckon_sim::compass::{DeviceKind, MagneticParams, Magnetometer, RobotState};
 use reckon_sim::rng::Rng;
 use reckon_sim::robot::{Outbox, Robot};
 use reckon_sim::world::{World, WorldParams};
 use std::io::Write;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 /// Simulated iRobot Create 2 on a pseudo-terminal (speaks the real Open Interface).
@@ -83,6 +87,33 @@ struct Args {
     /// Drive the paper's Table I run N (1–7) by itself: speed and time from Table I.
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=7))]
     table1_test: Option<u8>,
+    /// Unix socket of the simulated I2C bus; default /tmp/reckon-<prefix>i2c-1.
+    #[arg(long)]
+    i2c_socket: Option<PathBuf>,
+    /// What answers on the I2C bus.
+    #[arg(long, value_enum, default_value_t = DeviceKind::Hmc5883l)]
+    compass_device: DeviceKind,
+    /// Total earth field [gauss].
+    #[arg(long, default_value_t = 0.5)]
+    field_gauss: f64,
+    /// Inclination (dip) of the earth field [deg].
+    #[arg(long, default_value_t = 60.0)]
+    inclination_deg: f64,
+    /// Magnetic declination, east positive [deg].
+    #[arg(long, default_value_t = 4.0)]
+    declination_deg: f64,
+    /// Hard-iron offset of the compass mount, x,y,z [gauss].
+    #[arg(long, value_parser = parse_three, default_value = "0.12,-0.08,0.05")]
+    hard_iron_gauss: [f64; 3],
+    /// Soft iron of the mount on the horizontal axes, symmetric: xx,xy,yy.
+    #[arg(long, value_parser = parse_three, default_value = "1.08,0.06,0.93")]
+    soft_iron: [f64; 3],
+    /// Noise per axis of one unaveraged compass sample [gauss].
+    #[arg(long, default_value_t = 0.003)]
+    compass_noise_gauss: f64,
+    /// Field disturbance per ampere of motor current [gauss/A].
+    #[arg(long, default_value_t = 0.02)]
+    motor_disturbance_gauss_per_a: f64,
 }
 
 use reckon_ipc_types::constants::TABLE_1_RUNS as TABLE_1;
@@ -175,6 +206,31 @@ fn run(args: &Args) -> anyhow::Result<()> {
     };
     let mut fault_rng = Rng::new(args.seed ^ 0x5EED_F417);
 
+    let magnetic = MagneticParams {
+        field_gauss: args.field_gauss,
+        inclination_deg: args.inclination_deg,
+        declination_deg: args.declination_deg,
+        hard_iron_gauss: args.hard_iron_gauss,
+        soft_iron: args.soft_iron,
+        noise_gauss: args.compass_noise_gauss,
+        motor_gauss_per_a: [
+            args.motor_disturbance_gauss_per_a,
+            -0.5 * args.motor_disturbance_gauss_per_a,
+            0.5 * args.motor_disturbance_gauss_per_a,
+        ],
+        device: args.compass_device,
+        seed: args.seed,
+    };
+    let magnetometer = Arc::new(Mutex::new(Magnetometer::new(
+        magnetic,
+        reckon_kit::monotonic_ns(),
+    )));
+    let i2c_path = args
+        .i2c_socket
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("/tmp/reckon-{}i2c-1", prefix.as_str())));
+    let _i2c = i2c::I2cServer::start(&i2c_path, Arc::clone(&magnetometer))?;
+
     let mut pty = Some(pty::Pty::open(&link)?);
     let start_ns = reckon_kit::monotonic_ns();
     if let Some(at) = args.unplug_at_s {
@@ -186,6 +242,11 @@ fn run(args: &Args) -> anyhow::Result<()> {
             "reckon-sim: Create 2 Open Interface on {} -> {}",
             link.display(),
             pty.slave_path.display()
+        );
+        println!(
+            "reckon-sim: HMC5883L ({:?}) on the I2C bus at {}",
+            args.compass_device,
+            i2c_path.display()
         );
         std::io::stdout().flush()?;
     }
@@ -250,8 +311,17 @@ fn run(args: &Args) -> anyhow::Result<()> {
                 ..SimTruth::default()
             };
             truth_publisher.publish(truth, next_tick_ns)?;
+            if let Ok(mut magnetometer) = magnetometer.lock() {
+                magnetometer.set_robot(robot_state(&world, next_tick_ns));
+            }
             next_tick_ns += period_ns;
-            apply_fault_commands(&faults, &mut link_faults, &mut world, next_tick_ns)?;
+            apply_fault_commands(
+                &faults,
+                &mut link_faults,
+                &mut world,
+                &magnetometer,
+                next_tick_ns,
+            )?;
         }
 
         // Unplug: the port vanishes, then a new one appears at the same path.
@@ -335,10 +405,34 @@ impl LinkFaults {
     }
 }
 
+/// What the magnetometer needs of the world at `stamp_ns`.
+fn robot_state(world: &World, stamp_ns: u64) -> RobotState {
+    let wheel_base_mm = reckon_ipc_types::constants::WHEEL_BASE_MM;
+    // About 30 mA idle and 1 mA per mm/s per wheel motor.
+    let current = |speed_mm_s: f64| 0.03 + 0.001 * speed_mm_s.abs();
+    RobotState {
+        yaw_rad: world.yaw_wrapped(),
+        yaw_rate_rad_s: (world.right.ground_mm_s - world.left.ground_mm_s) / wheel_base_mm,
+        motor_current_a: current(world.left.rotation_mm_s) + current(world.right.rotation_mm_s),
+        stamp_ns,
+    }
+}
+
+/// Three comma-separated numbers, e.g. `0.12,-0.08,0.05`.
+fn parse_three(text: &str) -> Result<[f64; 3], String> {
+    let values: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>().map_err(|e| format!("{v:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    <[f64; 3]>::try_from(values.as_slice())
+        .map_err(|_| format!("{} values; give three, comma-separated", values.len()))
+}
+
 fn apply_fault_commands(
     faults: &TopicSubscriber<SimFault>,
     link: &mut LinkFaults,
     world: &mut World,
+    magnetometer: &Mutex<Magnetometer>,
     now_ns: u64,
 ) -> anyhow::Result<()> {
     faults.drain(|fault| {
@@ -371,10 +465,17 @@ fn apply_fault_commands(
                 let persistent = fault.rate >= 1.0;
                 world.inject_glitch(350, persistent);
             }
-            _ => tracing::warn!(
-                "fault {} is not simulated yet",
-                sim_fault_kind::name(fault.kind)
-            ),
+            sim_fault_kind::COMPASS_EMI => {
+                if let Ok(mut magnetometer) = magnetometer.lock() {
+                    magnetometer.emi_burst(until);
+                }
+            }
+            sim_fault_kind::COMPASS_BUS_ERROR => {
+                if let Ok(mut magnetometer) = magnetometer.lock() {
+                    magnetometer.bus_errors(rate.clamp(0.0, 1.0), until);
+                }
+            }
+            _ => tracing::warn!("unknown fault kind {} ignored", fault.kind),
         }
     })?;
     Ok(())
