@@ -39,7 +39,7 @@ pub enum Escalation {
 pub struct ServiceConfig {
     /// Program: a reckon binary name (looked up next to the daemon first), or a path.
     pub command: String,
-    /// Arguments; `{prefix}` and `{run_dir}` are replaced.
+    /// Arguments; `{prefix}`, `{run_dir}` and `{config}` (this file's path) are replaced.
     #[serde(default)]
     pub args: Vec<String>,
     /// Extra environment.
@@ -125,6 +125,13 @@ pub struct DaemonConfig {
     pub log_dir: PathBuf,
     /// Services by name.
     pub services: BTreeMap<String, ServiceConfig>,
+    /// Settings of the serial driver, read by it when started with `--config {config}`.
+    pub serial: Option<toml::Table>,
+    /// Settings of the heading controller (`--config {config}`).
+    pub pid: Option<toml::Table>,
+    /// Settings of the compass driver (`--config {config}`); `reckon calibrate compass`
+    /// writes `[compass.calibration]`.
+    pub compass: Option<toml::Table>,
 }
 
 fn default_log_dir() -> PathBuf {

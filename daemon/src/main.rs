@@ -83,6 +83,15 @@ fn run(
         base.join(&config.config.log_dir)
     };
     let log = LogSink::open(&log_dir.join(format!("reckond-{}.log", prefix.as_str())));
+    let config_file = if config.path.is_file() {
+        std::fs::canonicalize(&config.path).unwrap_or_else(|_| config.path.clone())
+    } else {
+        // The embedded configuration: services given `--config {config}` read this copy.
+        let copy = run_dir.join("embedded-sim.toml");
+        std::fs::write(&copy, reckond::config::EMBEDDED_SIM_CONFIG)
+            .with_context(|| format!("writing {}", copy.display()))?;
+        copy
+    };
     let bin_dir = std::env::current_exe()?
         .parent()
         .map(Path::to_path_buf)
@@ -92,6 +101,7 @@ fn run(
         prefix,
         bin_dir,
         run_dir,
+        config_file,
         log,
         notify: SdNotify::from_env(),
     };

@@ -150,6 +150,8 @@ pub struct Options {
     pub bin_dir: PathBuf,
     /// `{run_dir}` of the configuration (pty links, locks).
     pub run_dir: PathBuf,
+    /// `{config}`: the configuration file (the embedded one is written into `run_dir`).
+    pub config_file: PathBuf,
     /// The log.
     pub log: LogSink,
     /// systemd notification socket, when started by systemd.
@@ -281,6 +283,7 @@ impl Supervisor {
     fn expand(&self, text: &str) -> String {
         text.replace("{prefix}", self.options.prefix.as_str())
             .replace("{run_dir}", &self.options.run_dir.display().to_string())
+            .replace("{config}", &self.options.config_file.display().to_string())
     }
 
     fn spawn(&mut self, index: usize) {
