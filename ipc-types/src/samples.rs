@@ -391,6 +391,9 @@ pub mod setpoint_mode {
     pub const HOLD_HEADING: u8 = 1;
     /// Turn in place until the heading is `yaw_rad`, then stop.
     pub const TURN_IN_PLACE: u8 = 2;
+    /// Spin in place with each wheel at `speed_mm_s` (positive = counter-clockwise) until the
+    /// deadline, ignoring the heading (e.g. to calibrate the compass).
+    pub const SPIN: u8 = 3;
 
     /// A name for a mode byte.
     pub fn name(value: u8) -> &'static str {
@@ -398,6 +401,7 @@ pub mod setpoint_mode {
             STOP => "stop",
             HOLD_HEADING => "hold-heading",
             TURN_IN_PLACE => "turn-in-place",
+            SPIN => "spin",
             _ => "unknown",
         }
     }

@@ -1,6 +1,7 @@
 //! What the controller does with a setpoint, fed poses, setpoints and times.
 
 use crate::pid::{HeadingPid, PidGains, wheel_speeds, wrap_angle};
+use reckon_ipc_types::constants::MAX_WHEEL_SPEED_MM_S;
 use reckon_ipc_types::{HeadingSetpoint, Pose, setpoint_mode};
 
 /// Why the controller commands a stop.
@@ -91,6 +92,14 @@ impl Controller {
                     .step(&self.gains, setpoint.yaw_rad, pose.yaw_rad, dt_s);
                 Ok(wheel_speeds(0.0, yaw_rate))
             }
+            setpoint_mode::SPIN => {
+                self.pid.reset();
+                let speed = setpoint.speed_mm_s.clamp(
+                    -f64::from(MAX_WHEEL_SPEED_MM_S),
+                    f64::from(MAX_WHEEL_SPEED_MM_S),
+                ) as i16;
+                Ok((-speed, speed))
+            }
             _ => {
                 self.pid.reset();
                 Err(StopReason::Idle)
@@ -102,5 +111,47 @@ impl Controller {
     pub fn on_stale_pose(&mut self) -> StopReason {
         self.pid.reset();
         StopReason::StalePose
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(acquired_ns: u64) -> Pose {
+        Pose {
+            header: reckon_ipc_types::SampleHeader {
+                acquired_ns,
+                ..Default::default()
+            },
+            valid: 1,
+            ..Pose::default()
+        }
+    }
+
+    #[test]
+    fn a_spin_turns_the_wheels_opposite_until_its_deadline() {
+        let mut controller = Controller::default();
+        controller.on_setpoint(&HeadingSetpoint {
+            mode: setpoint_mode::SPIN,
+            speed_mm_s: 60.0,
+            deadline_ns: 1_000_000_000,
+            ..HeadingSetpoint::default()
+        });
+        assert_eq!(controller.on_pose(&pose(10), 10), Ok((-60, 60)));
+        assert_eq!(
+            controller.on_pose(&pose(2_000_000_000), 2_000_000_000),
+            Err(StopReason::Expired)
+        );
+        controller.on_setpoint(&HeadingSetpoint {
+            mode: setpoint_mode::SPIN,
+            speed_mm_s: -900.0,
+            ..HeadingSetpoint::default()
+        });
+        assert_eq!(
+            controller.on_pose(&pose(2_100_000_000), 2_100_000_000),
+            Ok((500, -500)),
+            "clamped to the Create's limit"
+        );
     }
 }

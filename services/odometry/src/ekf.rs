@@ -120,11 +120,16 @@ impl Ekf {
         valid: bool,
         now_ns: u64,
     ) -> CompassOutcome {
+        let field_off = !field_norm_ratio.is_finite()
+            || (field_norm_ratio - 1.0).abs() > params.field_tolerance;
+        // A measured field off its reference is the more telling reason (0 = not measured).
+        if field_off && field_norm_ratio > 0.0 {
+            return CompassOutcome::FieldDisturbed;
+        }
         if !valid || !yaw_rad.is_finite() {
             return CompassOutcome::Invalid;
         }
-        if !field_norm_ratio.is_finite() || (field_norm_ratio - 1.0).abs() > params.field_tolerance
-        {
+        if field_off {
             return CompassOutcome::FieldDisturbed;
         }
         let r = if variance_rad2 > 0.0 && variance_rad2.is_finite() {
