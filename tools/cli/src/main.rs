@@ -1,5 +1,6 @@
 //! `reckon`: the command-line tool of the reckon robot runtime.
 
+mod calibrate;
 mod inspect;
 mod log;
 mod mission;
@@ -74,6 +75,9 @@ enum Command {
     /// Run a scripted mission.
     #[command(subcommand)]
     Mission(mission::MissionCommand),
+    /// Calibrate a sensor on the running stack.
+    #[command(subcommand)]
+    Calibrate(calibrate::CalibrateCommand),
     /// Look into MCAP recordings.
     #[command(subcommand)]
     Log(log::LogCommand),
@@ -99,6 +103,7 @@ fn main() {
         Command::Fault(command) => stack::fault(&prefix, &command),
         Command::Down => stack::down(&prefix),
         Command::Log(command) => log::log(&command),
+        Command::Calibrate(command) => calibrate::calibrate(&prefix, &command),
         Command::Drive(args) => mission::drive(&prefix, &args),
         Command::Turn(args) => mission::turn(&prefix, &args),
         Command::Mission(command) => mission::mission(&prefix, &command),

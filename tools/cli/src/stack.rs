@@ -44,7 +44,7 @@ fn client(prefix: &Prefix) -> anyhow::Result<(IpcNode, ControlClient)> {
     Ok((node, client))
 }
 
-fn call(
+pub fn call(
     prefix: &Prefix,
     operation: u8,
     service: &str,
@@ -245,6 +245,20 @@ pub enum FaultCommand {
         #[arg(long)]
         persistent: bool,
     },
+    /// Compass faults in the simulator.
+    ///
+    /// Example: reckon fault compass emi --for 2000     |     reckon fault compass bus-error --rate 0.5
+    Compass {
+        /// emi (a burst of magnetic interference) or bus-error (failing I2C transactions).
+        #[arg(value_parser = ["emi", "bus-error"])]
+        kind: String,
+        /// How long [ms].
+        #[arg(long = "for", default_value_t = 2000)]
+        for_ms: u32,
+        /// With bus-error: probability per transaction.
+        #[arg(long, default_value_t = 1.0)]
+        rate: f64,
+    },
 }
 
 fn parse_signal(text: &str) -> anyhow::Result<i32> {
@@ -294,6 +308,19 @@ pub fn fault(prefix: &Prefix, command: &FaultCommand) -> anyhow::Result<()> {
                 },
             )
         }
+        FaultCommand::Compass { kind, for_ms, rate } => sim_fault(
+            prefix,
+            SimFault {
+                kind: if kind == "emi" {
+                    sim_fault_kind::COMPASS_EMI
+                } else {
+                    sim_fault_kind::COMPASS_BUS_ERROR
+                },
+                rate: *rate,
+                duration_ms: *for_ms,
+                ..SimFault::default()
+            },
+        ),
         FaultCommand::Encoder { persistent, .. } => sim_fault(
             prefix,
             SimFault {
@@ -325,6 +352,8 @@ fn sim_fault(prefix: &Prefix, fault: SimFault) -> anyhow::Result<()> {
     faults
         .publish(fault, reckon_kit::monotonic_ns())
         .context("sending the fault")?;
+    // A publisher's samples go with it: stay until the simulator's next 15 ms cycles took it.
+    std::thread::sleep(Duration::from_millis(60));
     let mut events = TopicPublisher::<DaemonEvent>::new(&node, registry::DAEMON_EVENTS)?;
     let message = format!(
         "fault: {name} for {} ms (rate {})",
