@@ -168,6 +168,21 @@ impl Harness {
         (pid, lines, link)
     }
 
+    /// Starts the simulator with its I2C bus at `dir/i2c-1` and waits until both the serial
+    /// port and the bus are up; returns its pid, its stdout lines and the socket path.
+    pub fn start_sim_with_compass(&self, extra: &[&str]) -> (u32, Lines, PathBuf) {
+        let socket = self.dir.join("i2c-1");
+        let socket_text = socket.display().to_string();
+        let mut args = vec!["--i2c-socket", socket_text.as_str()];
+        args.extend_from_slice(extra);
+        let (pid, lines, _) = self.start_sim(&args);
+        let banner = lines
+            .next_line(Duration::from_secs(10))
+            .expect("simulator I2C banner");
+        assert!(banner.contains("I2C bus"), "{banner}");
+        (pid, lines, socket)
+    }
+
     /// Writes a file into this test's dir and returns its path.
     pub fn write_file(&self, name: &str, text: &str) -> PathBuf {
         let path = self.dir.join(name);
@@ -223,6 +238,7 @@ impl Drop for Harness {
         // The daemon's run dir (pty link, lock) and the simulator's default link.
         let _ = std::fs::remove_dir_all(format!("/tmp/reckon-{}", self.prefix));
         let _ = std::fs::remove_file(format!("/tmp/reckon-{}create2", self.prefix));
+        let _ = std::fs::remove_file(format!("/tmp/reckon-{}i2c-1", self.prefix));
         self.done.store(true, Ordering::Relaxed);
     }
 }

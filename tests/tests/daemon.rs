@@ -78,6 +78,15 @@ backoff_max_ms = 0
 backoff_jitter = 0.0
 max_restarts = 20
 
+[services.compass-driver]
+command = "reckon-compass-driver"
+args = ["--bus", "sim:/tmp/reckon-{{prefix}}i2c-1"]
+depends_on = ["simulator"]
+backoff_initial_ms = 0
+backoff_max_ms = 0
+backoff_jitter = 0.0
+max_restarts = 20
+
 [services.logger]
 command = "reckon-logger"
 args = ["--dir", "{dir}/mcap"]
@@ -99,6 +108,7 @@ fn restarts_each_sigkilled_service_and_reports_its_restart_latency() {
         "serial-driver",
         "odometry",
         "heading-controller",
+        "compass-driver",
         "logger",
         "simulator",
     ] {

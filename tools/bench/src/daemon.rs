@@ -55,6 +55,7 @@ impl Drop for Stack {
         reckon_kit::node::remove_prefix_files(&self.prefix);
         let _ = std::fs::remove_dir_all(&self.dir);
         let _ = std::fs::remove_dir_all(format!("/tmp/reckon-{}", self.prefix));
+        let _ = std::fs::remove_file(format!("/tmp/reckon-{}i2c-1", self.prefix));
     }
 }
 
@@ -81,6 +82,13 @@ depends_on = ["simulator"]
 backoff_initial_ms = 0
 backoff_max_ms = 0
 backoff_jitter = 0.0
+max_restarts = 1000
+period_s = 1
+
+[services.compass-driver]
+command = "reckon-compass-driver"
+args = ["--bus", "sim:/tmp/reckon-{{prefix}}i2c-1"]
+depends_on = ["simulator"]
 max_restarts = 1000
 period_s = 1
 "#,
@@ -180,10 +188,12 @@ pub fn restart_latency(bin_dir: &Path, kills: usize, idle_s: f64) -> anyhow::Res
     // Idle: let the stack run, then read CPU use over the interval.
     std::thread::sleep(Duration::from_secs(1));
     let simulator = next_pid(&stack, "reckon-sim");
+    let compass = next_pid(&stack, "reckon-compass-");
     let pids = [
         ("reckond", stack.child.id()),
         ("reckon-serial-driver", ready.pid),
-        ("reckon-sim", simulator.unwrap_or(0)),
+        ("reckon-compass-driver (75 Hz)", compass.unwrap_or(0)),
+        ("reckon-sim (OI + HMC5883L)", simulator.unwrap_or(0)),
     ];
     let before: Vec<Option<f64>> = pids.iter().map(|(_, pid)| cpu_seconds(*pid)).collect();
     let start = Instant::now();
