@@ -24,6 +24,7 @@ struct Args {
 }
 
 fn main() {
+    reckon_kit::build_info::answer_query();
     // SIGCHLD must be blocked before any thread exists, so only the signalfd receives it.
     let child_signals = match ChildSignals::new() {
         Ok(signals) => signals,

@@ -84,6 +84,16 @@ pub fn load(path: Option<&Path>) -> Result<Settings, ConfigError> {
     }
 }
 
+/// Parses the `[compass]` table of `text` (named `path` in errors).
+pub fn parse(path: &Path, text: &str) -> Result<Settings, ConfigError> {
+    let value = reckon_kit::config::parse::<File>(path, text)?;
+    settings(&Loaded {
+        value,
+        path: path.to_path_buf(),
+        text: text.to_string(),
+    })
+}
+
 fn settings(loaded: &Loaded<File>) -> Result<Settings, ConfigError> {
     let file = &loaded.value.compass;
     let rate = DataRate::from_hz(file.rate_hz).ok_or_else(|| {
@@ -146,12 +156,7 @@ mod tests {
     use super::*;
 
     fn parse(text: &str) -> Result<Settings, ConfigError> {
-        let value = reckon_kit::config::parse::<File>(Path::new("c.toml"), text)?;
-        settings(&Loaded {
-            value,
-            path: "c.toml".into(),
-            text: text.into(),
-        })
+        super::parse(Path::new("c.toml"), text)
     }
 
     #[test]

@@ -34,6 +34,7 @@ struct Args {
 }
 
 fn main() {
+    reckon_kit::build_info::answer_query();
     reckon_kit::logging::init();
     let args = Args::parse();
     let mut settings = match config::load(args.config.as_deref()) {

@@ -39,6 +39,7 @@ struct ConfigFile {
 const COMMAND_VALIDITY_NS: u64 = 150_000_000;
 
 fn main() {
+    reckon_kit::build_info::answer_query();
     reckon_kit::logging::init();
     let args = Args::parse();
     if let Err(error) = run(&args) {

@@ -65,6 +65,7 @@ impl TopicVisitor for Subscribe<'_> {
 }
 
 fn main() {
+    reckon_kit::build_info::answer_query();
     reckon_kit::logging::init();
     let args = Args::parse();
     if let Err(error) = run(&args) {
@@ -108,7 +109,10 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let mono = reckon_kit::monotonic_ns();
     let wall = reckon_kit::clock::realtime_ns();
     metadata.insert("reckon_version".into(), env!("CARGO_PKG_VERSION").into());
-    metadata.insert("iceoryx2_version".into(), "0.10.0".into());
+    metadata.insert(
+        "iceoryx2_version".into(),
+        reckon_kit::build_info::ICEORYX2_VERSION.into(),
+    );
     metadata.insert(
         "layout_fingerprint".into(),
         format!("{:016x}", reckon_ipc_types::layout_fingerprint()),

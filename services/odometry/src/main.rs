@@ -35,6 +35,7 @@ struct Args {
 }
 
 fn main() {
+    reckon_kit::build_info::answer_query();
     reckon_kit::logging::init();
     let args = Args::parse();
     if let Err(error) = run(&args) {

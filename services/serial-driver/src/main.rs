@@ -137,6 +137,7 @@ impl Shared {
 }
 
 fn main() {
+    reckon_kit::build_info::answer_query();
     reckon_kit::logging::init();
     let args = Args::parse();
     if let Err(error) = run(args) {

@@ -1,6 +1,7 @@
 //! `reckon`: the command-line tool of the reckon robot runtime.
 
 mod calibrate;
+mod doctor;
 mod inspect;
 mod log;
 mod mission;
@@ -78,6 +79,11 @@ enum Command {
     /// Calibrate a sensor on the running stack.
     #[command(subcommand)]
     Calibrate(calibrate::CalibrateCommand),
+    /// Check the installation: binaries built alike (sample layout, iceoryx2 version), stale
+    /// shared memory of dead processes under the prefix (offers to remove it), the configuration.
+    ///
+    /// Example: reckon doctor --config config/robot.toml
+    Doctor(doctor::DoctorArgs),
     /// Look into MCAP recordings.
     #[command(subcommand)]
     Log(log::LogCommand),
@@ -88,6 +94,7 @@ enum Command {
 }
 
 fn main() {
+    reckon_kit::build_info::answer_query();
     reckon_kit::logging::init();
     let cli = Cli::parse();
     let result = cli.common.prefix().and_then(|prefix| match cli.command {
@@ -103,6 +110,7 @@ fn main() {
         Command::Fault(command) => stack::fault(&prefix, &command),
         Command::Down => stack::down(&prefix),
         Command::Log(command) => log::log(&command),
+        Command::Doctor(args) => doctor::doctor(&prefix, &args),
         Command::Calibrate(command) => calibrate::calibrate(&prefix, &command),
         Command::Drive(args) => mission::drive(&prefix, &args),
         Command::Turn(args) => mission::turn(&prefix, &args),

@@ -159,6 +159,7 @@ impl LinkFaults {
 }
 
 fn main() {
+    reckon_kit::build_info::answer_query();
     reckon_kit::logging::init();
     let args = Args::parse();
     if let Err(error) = run(&args) {
