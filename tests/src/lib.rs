@@ -183,6 +183,24 @@ impl Harness {
         (pid, lines, socket)
     }
 
+    /// The shipped `config/sim.toml` with this test's log dir, written into the test's dir;
+    /// without its compass calibration when `calibrated` is false.
+    pub fn shipped_config(&self, calibrated: bool) -> PathBuf {
+        let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
+        let mut text = std::fs::read_to_string(shipped).expect("config/sim.toml");
+        text = text.replace(
+            "log_dir = \"/tmp/reckon-log\"",
+            &format!("log_dir = \"{}/log\"", self.dir.display()),
+        );
+        if !calibrated {
+            let cut = text
+                .find("# Written by `reckon calibrate compass`")
+                .expect("the shipped config has a calibration");
+            text.truncate(cut);
+        }
+        self.write_file("sim.toml", &text)
+    }
+
     /// Writes a file into this test's dir and returns its path.
     pub fn write_file(&self, name: &str, text: &str) -> PathBuf {
         let path = self.dir.join(name);

@@ -279,24 +279,6 @@ fn a_missing_device_a_clone_a_wrong_id_and_bus_errors_are_clear_and_retried() {
     eprintln!("bus errors: {flagged} samples flagged, then recovered");
 }
 
-/// The shipped `config/sim.toml`, with this test's log dir, optionally without its compass
-/// calibration.
-fn shipped_config(harness: &Harness, calibrated: bool) -> PathBuf {
-    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
-    let mut text = std::fs::read_to_string(shipped).unwrap();
-    text = text.replace(
-        "log_dir = \"/tmp/reckon-log\"",
-        &format!("log_dir = \"{}/log\"", harness.dir.display()),
-    );
-    if !calibrated {
-        let cut = text
-            .find("# Written by `reckon calibrate compass`")
-            .expect("the shipped config has a calibration");
-        text.truncate(cut);
-    }
-    harness.write_file("sim.toml", &text)
-}
-
 fn start_daemon(harness: &Harness, config: &Path) {
     let mut daemon = harness.command("reckond");
     daemon.arg(config);
@@ -375,7 +357,7 @@ fn heading_error_while_spinning(harness: &Harness, seconds: f64) -> (f64, f64, u
 #[test]
 fn calibration_brings_the_heading_error_below_one_degree() {
     let harness = Harness::new("compass_calibration", Duration::from_secs(240));
-    let config = shipped_config(&harness, false);
+    let config = harness.shipped_config(false);
     start_daemon(&harness, &config);
     // A full turn at 80 mm/s per wheel (0.68 rad/s) takes 9.2 s.
     let (before_rms, before_worst, _) = heading_error_while_spinning(&harness, 10.5);
@@ -427,7 +409,7 @@ fn calibration_brings_the_heading_error_below_one_degree() {
 #[test]
 fn an_emi_burst_makes_samples_invalid_and_the_estimator_rejects_them() {
     let harness = Harness::new("compass_emi", Duration::from_secs(120));
-    let config = shipped_config(&harness, true);
+    let config = harness.shipped_config(true);
     start_daemon(&harness, &config);
     let node = harness.node("emi");
     let compass = TopicSubscriber::<Compass>::new(

@@ -1,10 +1,12 @@
 //! # reckon-odometry
 //!
 //! The estimator's pure core: [`glitch`] (encoder gates), [`kinematics`] (corrected dead
-//! reckoning), [`ekf`] (compass fusion), [`estimator`] (the three together, checkpoints).
+//! reckoning), [`ekf`] (compass fusion), [`estimator`] (the three together, checkpoints),
+//! [`replay`] (recorded inputs through the estimator, compared bit for bit).
 //! `main.rs` wires it to iceoryx2.
 
 pub mod ekf;
 pub mod estimator;
 pub mod glitch;
 pub mod kinematics;
+pub mod replay;

@@ -5,6 +5,7 @@ mod doctor;
 mod inspect;
 mod log;
 mod mission;
+mod replay;
 mod stack;
 
 use clap::{Parser, Subcommand};
@@ -84,6 +85,11 @@ enum Command {
     ///
     /// Example: reckon doctor --config config/robot.toml
     Doctor(doctor::DoctorArgs),
+    /// Replay a recording: through the estimator in lock-step, checking its outputs bit for
+    /// bit, or republished on the topics at its recorded pace.
+    ///
+    /// Example: reckon replay run.mcap --through odometry --check     |     reckon replay run.mcap --publish --rate 2 --prefix replay_
+    Replay(replay::ReplayArgs),
     /// Look into MCAP recordings.
     #[command(subcommand)]
     Log(log::LogCommand),
@@ -110,6 +116,7 @@ fn main() {
         Command::Fault(command) => stack::fault(&prefix, &command),
         Command::Down => stack::down(&prefix),
         Command::Log(command) => log::log(&command),
+        Command::Replay(args) => replay::replay_command(&prefix, &args),
         Command::Doctor(args) => doctor::doctor(&prefix, &args),
         Command::Calibrate(command) => calibrate::calibrate(&prefix, &command),
         Command::Drive(args) => mission::drive(&prefix, &args),

@@ -1,0 +1,217 @@
+//! `reckon replay`: a recording through the estimator in lock-step (`--through odometry
+//! --check`), or republished on the topics at its recorded pace (`--publish`).
+
+use anyhow::{Context, anyhow, bail};
+use reckon_ipc_types::layout::from_bytes;
+use reckon_ipc_types::registry::{self, Sample, Topic, TopicVisitor};
+use reckon_kit::{IpcNode, Prefix, TopicPublisher, monotonic_ns};
+use reckon_odometry::replay::{Recording, replay};
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Debug, clap::Args)]
+pub struct ReplayArgs {
+    /// MCAP files of one run, in order (e.g. /tmp/reckon-reckon_/mcap/*.mcap).
+    #[arg(required = true)]
+    files: Vec<PathBuf>,
+    /// Feed the recorded inputs through this service's core (only `odometry`).
+    #[arg(long, value_parser = ["odometry"])]
+    through: Option<String>,
+    /// With --through: compare every output with the recorded one, bit for bit.
+    #[arg(long)]
+    check: bool,
+    /// Republish the recorded topics at their recorded pace (use a prefix of its own).
+    #[arg(long, conflicts_with = "through")]
+    publish: bool,
+    /// With --publish: speed factor (2 = twice as fast).
+    #[arg(long, default_value_t = 1.0)]
+    rate: f64,
+    /// With --publish: topics to republish (default: every sensor and estimate topic).
+    #[arg(long)]
+    topic: Vec<String>,
+}
+
+pub fn replay_command(prefix: &Prefix, args: &ReplayArgs) -> anyhow::Result<()> {
+    match (&args.through, args.publish) {
+        (Some(_), _) => through_odometry(args),
+        (None, true) => publish(prefix, args),
+        (None, false) => bail!("say what to do: --through odometry --check, or --publish"),
+    }
+}
+
+/// Every registry message of the files, in file order: (topic, log time, payload bytes).
+fn read_messages(args: &ReplayArgs) -> anyhow::Result<Vec<(&'static Topic, u64, Vec<u8>)>> {
+    let mut messages = Vec::new();
+    for (index, path) in args.files.iter().enumerate() {
+        eprintln!(
+            "reading {} ({} of {})",
+            path.display(),
+            index + 1,
+            args.files.len()
+        );
+        reckon_logger::files::for_each_message(path, |message| {
+            if let Some(topic) = message
+                .channel
+                .topic
+                .strip_prefix('/')
+                .and_then(registry::find)
+            {
+                let payload = message.data.get(4..).unwrap_or(&[]).to_vec();
+                messages.push((topic, message.log_time, payload));
+            }
+        })
+        .with_context(|| format!("{}: not a readable MCAP recording", path.display()))?;
+    }
+    Ok(messages)
+}
+
+fn decode<T: Sample>(payload: &[u8], topic: &Topic) -> anyhow::Result<T> {
+    from_bytes::<T>(payload).ok_or_else(|| {
+        anyhow!(
+            "a {} message of {} bytes does not fit its type ({} bytes): recorded by another build?",
+            topic.name,
+            payload.len(),
+            core::mem::size_of::<T>()
+        )
+    })
+}
+
+fn through_odometry(args: &ReplayArgs) -> anyhow::Result<()> {
+    if !args.check {
+        bail!("--through odometry needs --check (compare the outputs with the recording)");
+    }
+    let mut recording = Recording::default();
+    for (topic, _, payload) in read_messages(args)? {
+        match topic.name {
+            name if name == registry::CREATE2_SENSORS.name => {
+                recording.sensors.push(decode(&payload, topic)?)
+            }
+            name if name == registry::COMPASS_HEADING.name => {
+                recording.compass.push(decode(&payload, topic)?)
+            }
+            name if name == registry::FUSED_POSE.name => {
+                recording.fused.push(decode(&payload, topic)?)
+            }
+            name if name == registry::DEAD_RECKONING.name => {
+                recording.dead_reckoning.push(decode(&payload, topic)?)
+            }
+            _ => {}
+        }
+    }
+    if recording.sensors.is_empty() {
+        bail!("no create2/sensors messages in the recording: nothing to replay");
+    }
+    if recording.fused.is_empty() {
+        bail!("no odometry/fused messages in the recording: nothing to compare with");
+    }
+    // Within each publisher the file order is the publish order; sort to be sure.
+    recording.sensors.sort_by_key(|s| s.header.published_ns);
+    recording.compass.sort_by_key(|s| s.header.published_ns);
+    let outcome = replay(reckon_odometry::estimator::Estimator::default(), &recording);
+    println!(
+        "replayed {} sensor frames and {} compass samples through the odometry core; compared {} poses ({} frames without a recorded pose)",
+        outcome.frames, outcome.compass, outcome.compared, outcome.unmatched
+    );
+    match outcome.difference {
+        None => {
+            println!("bit-identical: every replayed pose equals the recorded one");
+            Ok(())
+        }
+        Some(d) => bail!(
+            "first difference at {} #{} (frame {}, acquired {:.3} s): {} recorded {} replayed {}",
+            d.topic,
+            d.sequence,
+            d.frame,
+            d.acquired_ns as f64 * 1e-9,
+            d.field,
+            d.recorded,
+            d.replayed
+        ),
+    }
+}
+
+/// The control plane stays live: only data topics are republished.
+const NOT_REPUBLISHED: &[&str] = &["reckon/heartbeat", "daemon/status", "daemon/events"];
+
+/// Publishes one recorded payload, restamped, on its topic.
+type Republish = Box<dyn FnMut(&[u8], u64) -> anyhow::Result<()>>;
+
+struct MakePublisher<'a>(&'a IpcNode);
+impl TopicVisitor for MakePublisher<'_> {
+    type Output = anyhow::Result<Republish>;
+    fn visit<T: Sample>(self, topic: &'static Topic) -> Self::Output {
+        let mut publisher = TopicPublisher::<T>::new(self.0, topic)?;
+        Ok(Box::new(move |payload, shift_ns| {
+            let sample: T = decode(payload, topic)?;
+            let acquired = sample.header().acquired_ns.saturating_add(shift_ns);
+            publisher.publish(sample, acquired)?;
+            Ok(())
+        }))
+    }
+}
+
+fn publish(prefix: &Prefix, args: &ReplayArgs) -> anyhow::Result<()> {
+    if !(args.rate > 0.0 && args.rate <= 100.0) {
+        bail!("--rate {}: must be within (0, 100]", args.rate);
+    }
+    for name in &args.topic {
+        if registry::find(name).is_none() {
+            bail!("unknown topic {name:?} (see `reckon list`)");
+        }
+    }
+    let wanted = |topic: &Topic| {
+        if args.topic.is_empty() {
+            !NOT_REPUBLISHED.contains(&topic.name)
+        } else {
+            args.topic.iter().any(|t| t == topic.name)
+        }
+    };
+    let messages: Vec<_> = read_messages(args)?
+        .into_iter()
+        .filter(|(topic, _, _)| wanted(topic))
+        .collect();
+    let (Some(first), Some(last)) = (messages.first(), messages.last()) else {
+        bail!("nothing to republish in the recording");
+    };
+    let (first_ns, last_ns) = (first.1, last.1);
+    let node = IpcNode::new(prefix, &format!("reckon-replay-{}", std::process::id()))?;
+    let mut publishers: std::collections::HashMap<&str, Republish> = Default::default();
+    let stop = reckon_kit::signals::StopFlag::install()?;
+    let start_ns = monotonic_ns();
+    let shift_ns = start_ns.saturating_sub(first_ns);
+    eprintln!(
+        "republishing {} messages ({:.1} s recorded) at {}× under prefix {:?}; Ctrl-C stops",
+        messages.len(),
+        (last_ns - first_ns) as f64 * 1e-9,
+        args.rate,
+        prefix.as_str()
+    );
+    let mut next_report_ns = start_ns + 1_000_000_000;
+    for (index, (topic, log_ns, payload)) in messages.iter().enumerate() {
+        if stop.is_set() {
+            bail!("interrupted after {index} messages");
+        }
+        let due_ns = start_ns + ((log_ns - first_ns) as f64 / args.rate) as u64;
+        let now = monotonic_ns();
+        if due_ns > now {
+            std::thread::sleep(Duration::from_nanos(due_ns - now));
+        }
+        if !publishers.contains_key(topic.name) {
+            publishers.insert(topic.name, registry::visit(topic, MakePublisher(&node))?);
+        }
+        if let Some(republish) = publishers.get_mut(topic.name) {
+            republish(payload, shift_ns)?;
+        }
+        if monotonic_ns() >= next_report_ns {
+            eprintln!(
+                "  {:.0} % ({} of {} messages)",
+                100.0 * index as f64 / messages.len() as f64,
+                index,
+                messages.len()
+            );
+            next_report_ns += 1_000_000_000;
+        }
+    }
+    println!("republished {} messages", messages.len());
+    Ok(())
+}
