@@ -18,6 +18,7 @@ pub mod config;
 pub mod heartbeat;
 pub mod logging;
 pub mod node;
+pub mod procfs;
 pub mod signals;
 pub mod topic;
 

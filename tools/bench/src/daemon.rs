@@ -10,26 +10,7 @@ use reckon_kit::{IpcNode, Prefix, TopicSubscriber};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// CPU time of a process so far [s] (utime + stime from /proc).
-pub fn cpu_seconds(pid: u32) -> Option<f64> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    let after = stat.rsplit_once(')')?.1;
-    let fields: Vec<&str> = after.split_whitespace().collect();
-    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
-}
-
-/// Resident set size [KiB].
-pub fn rss_kib(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status
-        .lines()
-        .find(|l| l.starts_with("VmRSS:"))?
-        .split_whitespace()
-        .nth(1)?
-        .parse()
-        .ok()
-}
+pub use reckon_kit::procfs::{cpu_seconds, rss_kib};
 
 struct Stack {
     child: std::process::Child,

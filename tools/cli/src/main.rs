@@ -7,6 +7,7 @@ mod log;
 mod mission;
 mod replay;
 mod stack;
+mod top;
 
 use clap::{Parser, Subcommand};
 use reckon_kit::CommonArgs;
@@ -46,6 +47,11 @@ enum Command {
     ///
     /// Example: reckon up            (Ctrl-C stops everything)
     Up(stack::UpArgs),
+    /// A live view: services (state, uptime, restarts, restart latency, CPU, RSS), topics
+    /// (rate, age, gaps) and the robot (pose, heading, speed, battery, link). Read-only.
+    ///
+    /// Example: reckon top            (q quits; --once prints one frame as text)
+    Top(top::TopArgs),
     /// Show every supervised service: state, pid, uptime, restarts, restart latency.
     ///
     /// Example: reckon status --json
@@ -109,6 +115,7 @@ fn main() {
         Command::Pub(args) => inspect::publish(&prefix, &args),
         Command::Hz(args) => inspect::hz(&prefix, &args),
         Command::Up(args) => stack::up(&prefix, &args),
+        Command::Top(args) => top::top(&prefix, &args),
         Command::Status(args) => stack::status(&prefix, &args),
         Command::Start(args) => stack::start(&prefix, &args),
         Command::Stop(args) => stack::stop(&prefix, &args),

@@ -1,0 +1,83 @@
+//! `reckon top` on a pseudo-terminal (rendered by pyte, a VT100 emulator, from PyPI): the
+//! screen shows every service and a pose that changes while the robot drives; q quits.
+
+use reckon_tests::{Harness, bin, wait_until};
+use std::time::Duration;
+
+fn python() -> std::process::Command {
+    let python = std::env::var("RECKON_PYTHON")
+        .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python").into());
+    assert!(
+        std::path::Path::new(&python).exists(),
+        "{python} is missing: run ./tests/run-all.sh, which installs the Python test clients"
+    );
+    std::process::Command::new(python)
+}
+
+#[test]
+fn top_shows_the_services_and_a_changing_pose_and_quits_on_q() {
+    let harness = Harness::new("top", Duration::from_secs(90));
+    let config = harness.shipped_config(true);
+    let mut daemon = harness.command("reckond");
+    daemon.arg(&config);
+    harness.spawn(daemon);
+    assert!(wait_until(Duration::from_secs(20), || harness
+        .service_status("heading-controller")
+        .is_some_and(|r| r["state"] == "running")));
+    let mut drive = harness.command("reckon");
+    drive.args(["drive", "--heading", "0", "--speed", "200", "--time", "10"]);
+    harness.spawn(drive);
+
+    let mut screen = python();
+    screen
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/python/top_screen.py"))
+        .args(["3", "5.5"])
+        .arg(bin("reckon"))
+        .args(["top", "--period-ms", "250"])
+        .env("RECKON_PREFIX", &harness.prefix);
+    let output = harness.run(screen);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&output.stdout).expect("screenshots as JSON");
+    let shot = |i: usize| -> String {
+        report["shots"][i]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|l| l.as_str().unwrap().trim_end().to_string())
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    let (first, second) = (shot(0), shot(1));
+    eprintln!("{second}");
+    for service in [
+        "simulator",
+        "serial-driver",
+        "compass-driver",
+        "odometry",
+        "heading-controller",
+        "logger",
+    ] {
+        assert!(second.contains(service), "{service} on screen:\n{second}");
+    }
+    assert!(second.contains("running"), "{second}");
+    assert!(second.contains("create2/sensors"), "{second}");
+    let pose = |screen: &str| {
+        screen
+            .lines()
+            .find(|l| l.contains("pose  x"))
+            .map(str::to_string)
+            .unwrap_or_default()
+    };
+    assert!(!pose(&first).is_empty(), "a pose line:\n{first}");
+    assert_ne!(
+        pose(&first),
+        pose(&second),
+        "the pose changes while driving"
+    );
+    assert_eq!(report["status"], 0, "q quits cleanly: {report}");
+}
