@@ -6,7 +6,9 @@ mod inspect;
 mod log;
 mod mission;
 mod replay;
+mod report;
 mod stack;
+mod svg;
 mod top;
 
 use clap::{Parser, Subcommand};
@@ -96,6 +98,12 @@ enum Command {
     ///
     /// Example: reckon replay run.mcap --through odometry --check     |     reckon replay run.mcap --publish --rate 2 --prefix replay_
     Replay(replay::ReplayArgs),
+    /// The paper's analysis of a recorded run: Table II (actual, theoretical, measured
+    /// distance), the trajectory (Fig. 3), the regression with R² (Fig. 4), the rejected
+    /// glitches (Table III), the heading error; SVG and PNG plots and a Markdown summary.
+    ///
+    /// Example: reckon report /tmp/reckon-reckon_/mcap/*.mcap --out report
+    Report(report::ReportArgs),
     /// Look into MCAP recordings.
     #[command(subcommand)]
     Log(log::LogCommand),
@@ -123,6 +131,7 @@ fn main() {
         Command::Fault(command) => stack::fault(&prefix, &command),
         Command::Down => stack::down(&prefix),
         Command::Log(command) => log::log(&command),
+        Command::Report(args) => report::report(&args),
         Command::Replay(args) => replay::replay_command(&prefix, &args),
         Command::Doctor(args) => doctor::doctor(&prefix, &args),
         Command::Calibrate(command) => calibrate::calibrate(&prefix, &command),
