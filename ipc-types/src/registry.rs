@@ -197,7 +197,7 @@ pub const DAEMON_EVENTS: &Topic = &Topic {
     rate_hz: 0.0,
     history_depth: 64,
     max_publishers: 8,
-    publisher: "reckond, reckon fault",
+    publisher: "reckond, reckon-sim (faults applied)",
     description: "supervision transitions, fault injections, data loss",
 };
 

@@ -3,8 +3,8 @@
 use anyhow::{Context, anyhow, bail};
 use iceoryx2::prelude::*;
 use reckon_ipc_types::{
-    DaemonEvent, DaemonStatus, FixedText, SimFault, control_operation, event_kind, log_level,
-    registry, service_state, sim_fault_kind,
+    DaemonEvent, DaemonStatus, SimFault, control_operation, event_kind, registry, service_state,
+    sim_fault_kind,
 };
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber};
@@ -349,25 +349,34 @@ fn sim_fault(prefix: &Prefix, fault: SimFault) -> anyhow::Result<()> {
         );
     }
     let name = sim_fault_kind::name(fault.kind);
+    // The simulator confirms each fault it applied with an event on daemon/events.
+    let events = TopicSubscriber::<DaemonEvent>::new(
+        &node,
+        registry::DAEMON_EVENTS,
+        SubscriberOptions {
+            buffer_size: 16,
+            history: 0,
+        },
+    )?;
     faults
         .publish(fault, reckon_kit::monotonic_ns())
         .context("sending the fault")?;
-    // A publisher's samples go with it: stay until the simulator's next 15 ms cycles took it.
-    std::thread::sleep(Duration::from_millis(60));
-    let mut events = TopicPublisher::<DaemonEvent>::new(&node, registry::DAEMON_EVENTS)?;
-    let message = format!(
-        "fault: {name} for {} ms (rate {})",
-        fault.duration_ms, fault.rate
-    );
-    let event = DaemonEvent {
-        kind: event_kind::FAULT_INJECTED,
-        level: log_level::WARNING,
-        value: u64::from(fault.duration_ms),
-        service: FixedText::new("simulator"),
-        message: FixedText::new(&message),
-        ..DaemonEvent::default()
-    };
-    events.publish(event, reckon_kit::monotonic_ns())?;
-    println!("{message}");
+    let deadline = std::time::Instant::now() + Duration::from_secs(2);
+    let mut confirmation = None;
+    while confirmation.is_none() && std::time::Instant::now() < deadline {
+        events.drain(|event| {
+            if event.kind == event_kind::FAULT_INJECTED
+                && event.service.as_str() == "simulator"
+                && event.message.as_str().contains(name)
+            {
+                confirmation = Some(event.message.as_str().to_string());
+            }
+        })?;
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    match confirmation {
+        Some(message) => println!("{message} (applied by the simulator)"),
+        None => bail!("the simulator did not confirm the {name} fault within 2 s"),
+    }
     Ok(())
 }

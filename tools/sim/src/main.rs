@@ -10,7 +10,10 @@ mod pty;
 
 use anyhow::Context;
 use clap::Parser;
-use reckon_ipc_types::{SimFault, SimTruth, heartbeat_state, registry, sim_fault_kind};
+use reckon_ipc_types::{
+    DaemonEvent, FixedText, SimFault, SimTruth, event_kind, heartbeat_state, log_level, registry,
+    sim_fault_kind,
+};
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
 use reckon_sim::compass::{DeviceKind, MagneticParams, Magnetometer, RobotState};
@@ -181,6 +184,8 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let faults =
         TopicSubscriber::<SimFault>::new(&node, registry::SIM_FAULTS, SubscriberOptions::LATEST)?;
     let mut heartbeat = HeartbeatPublisher::new(&node, "simulator")?;
+    // Each fault applied is an event (so it lands in the log, and `reckon fault` sees it done).
+    let mut events = TopicPublisher::<DaemonEvent>::new(&node, registry::DAEMON_EVENTS)?;
 
     let params = WorldParams {
         seed: args.seed,
@@ -318,6 +323,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
             next_tick_ns += period_ns;
             apply_fault_commands(
                 &faults,
+                &mut events,
                 &mut link_faults,
                 &mut world,
                 &magnetometer,
@@ -431,6 +437,7 @@ fn parse_three(text: &str) -> Result<[f64; 3], String> {
 
 fn apply_fault_commands(
     faults: &TopicSubscriber<SimFault>,
+    events: &mut TopicPublisher<DaemonEvent>,
     link: &mut LinkFaults,
     world: &mut World,
     magnetometer: &Mutex<Magnetometer>,
@@ -445,6 +452,24 @@ fn apply_fault_commands(
             duration_ms = fault.duration_ms,
             "fault injected"
         );
+        let message = format!(
+            "fault: {} for {} ms (rate {})",
+            sim_fault_kind::name(fault.kind),
+            fault.duration_ms,
+            fault.rate
+        );
+        let event = DaemonEvent {
+            kind: event_kind::FAULT_INJECTED,
+            level: log_level::WARNING,
+            value: u64::from(fault.duration_ms),
+            pid: std::process::id(),
+            service: FixedText::new("simulator"),
+            message: FixedText::new(&message),
+            ..DaemonEvent::default()
+        };
+        if let Err(error) = events.publish(event, now_ns) {
+            tracing::warn!("cannot publish the fault event: {error:#}");
+        }
         match fault.kind {
             sim_fault_kind::SERIAL_CORRUPT => {
                 link.corrupt_until_ns = until;
