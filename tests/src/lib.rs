@@ -201,6 +201,38 @@ impl Harness {
         self.write_file("sim.toml", &text)
     }
 
+    /// Starts `reckond` on the shipped `config/sim.toml` (see [`Harness::shipped_config`]) and
+    /// waits until the heading controller runs; returns the daemon's pid and the config path.
+    pub fn start_shipped_stack(&self, calibrated: bool) -> (u32, PathBuf) {
+        let config = self.shipped_config(calibrated);
+        let mut daemon = self.command("reckond");
+        daemon.arg(&config);
+        let pid = self.spawn(daemon);
+        assert!(
+            wait_until(Duration::from_secs(20), || self
+                .service_status("heading-controller")
+                .is_some_and(|r| r["state"] == "running")),
+            "the shipped stack did not come up"
+        );
+        (pid, config)
+    }
+
+    /// The MCAP files the shipped stack's logger wrote (`/tmp/reckon-<prefix>/mcap`), sorted.
+    pub fn recordings(&self) -> Vec<String> {
+        let dir = format!("/tmp/reckon-{}/mcap", self.prefix);
+        let mut files: Vec<String> = std::fs::read_dir(&dir)
+            .map(|entries| {
+                entries
+                    .flatten()
+                    .map(|e| e.path().display().to_string())
+                    .filter(|p| p.ends_with(".mcap"))
+                    .collect()
+            })
+            .unwrap_or_default();
+        files.sort();
+        files
+    }
+
     /// Writes a file into this test's dir and returns its path.
     pub fn write_file(&self, name: &str, text: &str) -> PathBuf {
         let path = self.dir.join(name);

@@ -279,20 +279,6 @@ fn a_missing_device_a_clone_a_wrong_id_and_bus_errors_are_clear_and_retried() {
     eprintln!("bus errors: {flagged} samples flagged, then recovered");
 }
 
-fn start_daemon(harness: &Harness, config: &Path) {
-    let mut daemon = harness.command("reckond");
-    daemon.arg(config);
-    harness.spawn(daemon);
-    for service in ["compass-driver", "heading-controller"] {
-        assert!(
-            wait_until(Duration::from_secs(20), || harness
-                .service_status(service)
-                .is_some_and(|r| r["state"] == "running")),
-            "{service} running"
-        );
-    }
-}
-
 /// Spins the robot in place for `seconds` and returns the RMS and the largest error of the
 /// compass yaw against the simulator's true yaw [deg].
 fn heading_error_while_spinning(harness: &Harness, seconds: f64) -> (f64, f64, usize) {
@@ -357,8 +343,7 @@ fn heading_error_while_spinning(harness: &Harness, seconds: f64) -> (f64, f64, u
 #[test]
 fn calibration_brings_the_heading_error_below_one_degree() {
     let harness = Harness::new("compass_calibration", Duration::from_secs(240));
-    let config = harness.shipped_config(false);
-    start_daemon(&harness, &config);
+    let (_daemon, config) = harness.start_shipped_stack(false);
     // A full turn at 80 mm/s per wheel (0.68 rad/s) takes 9.2 s.
     let (before_rms, before_worst, _) = heading_error_while_spinning(&harness, 10.5);
 
@@ -409,8 +394,7 @@ fn calibration_brings_the_heading_error_below_one_degree() {
 #[test]
 fn an_emi_burst_makes_samples_invalid_and_the_estimator_rejects_them() {
     let harness = Harness::new("compass_emi", Duration::from_secs(120));
-    let config = harness.shipped_config(true);
-    start_daemon(&harness, &config);
+    harness.start_shipped_stack(true);
     let node = harness.node("emi");
     let compass = TopicSubscriber::<Compass>::new(
         &node,

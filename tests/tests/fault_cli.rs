@@ -11,13 +11,7 @@ use std::time::Duration;
 #[test]
 fn every_fault_command_has_its_effect_and_is_logged_as_an_event() {
     let harness = Harness::new("fault_cli", Duration::from_secs(150));
-    let config = harness.shipped_config(true);
-    let mut daemon = harness.command("reckond");
-    daemon.arg(&config);
-    let daemon = harness.spawn(daemon);
-    assert!(wait_until(Duration::from_secs(20), || harness
-        .service_status("heading-controller")
-        .is_some_and(|r| r["state"] == "running")));
+    let (daemon, _config) = harness.start_shipped_stack(true);
     let node = harness.node("faults");
     let events = TopicSubscriber::<DaemonEvent>::new(
         &node,
@@ -125,13 +119,7 @@ fn every_fault_command_has_its_effect_and_is_logged_as_an_event() {
     let (ok, _, stderr) = harness.reckon(&["down"]);
     assert!(ok, "{stderr}");
     harness.wait_exit(daemon, Duration::from_secs(20));
-    let dir = format!("/tmp/reckon-{}/mcap", harness.prefix);
-    let files: Vec<String> = std::fs::read_dir(&dir)
-        .unwrap()
-        .flatten()
-        .map(|e| e.path().display().to_string())
-        .filter(|p| p.ends_with(".mcap"))
-        .collect();
+    let files = harness.recordings();
     let mut args = vec!["log", "info", "--json"];
     args.extend(files.iter().map(String::as_str));
     let (ok, stdout, stderr) = harness.reckon(&args);

@@ -1,19 +1,13 @@
 //! `reckon replay`: a recorded run through the estimator core in lock-step is bit-identical;
 //! republished, it feeds the tools of another stack; a file that is not MCAP is refused.
 
-use reckon_tests::{Harness, wait_until};
+use reckon_tests::Harness;
 use std::time::Duration;
 
 #[test]
 fn a_recorded_run_replays_bit_identically_and_republishes() {
     let harness = Harness::new("replay", Duration::from_secs(150));
-    let config = harness.shipped_config(true);
-    let mut daemon = harness.command("reckond");
-    daemon.arg(&config);
-    let daemon = harness.spawn(daemon);
-    assert!(wait_until(Duration::from_secs(20), || harness
-        .service_status("heading-controller")
-        .is_some_and(|r| r["state"] == "running")));
+    let (daemon, _config) = harness.start_shipped_stack(true);
     let (ok, stdout, stderr) =
         harness.reckon(&["drive", "--heading", "15", "--speed", "150", "--time", "4"]);
     assert!(ok, "{stdout}{stderr}");
@@ -21,21 +15,20 @@ fn a_recorded_run_replays_bit_identically_and_republishes() {
     assert!(ok, "{stderr}");
     assert!(harness.wait_exit(daemon, Duration::from_secs(20)).is_some());
 
-    let dir = format!("/tmp/reckon-{}/mcap", harness.prefix);
-    let mut files: Vec<String> = std::fs::read_dir(&dir)
-        .unwrap()
-        .flatten()
-        .map(|e| e.path().display().to_string())
-        .filter(|p| p.ends_with(".mcap"))
-        .collect();
-    files.sort();
-    assert!(!files.is_empty(), "recordings in {dir}");
+    let files = harness.recordings();
+    assert!(!files.is_empty(), "recordings");
 
     let mut args = vec!["replay"];
     args.extend(files.iter().map(String::as_str));
     args.extend(["--through", "odometry", "--check"]);
     let (ok, stdout, stderr) = harness.reckon(&args);
     eprintln!("{stdout}");
+    if !ok {
+        // What the logger wrote, to tell a recording problem from a replay one.
+        let mut info = vec!["log", "info"];
+        info.extend(files.iter().map(String::as_str));
+        eprintln!("{}", harness.reckon(&info).1);
+    }
     assert!(ok, "{stdout}{stderr}");
     assert!(stdout.contains("bit-identical"), "{stdout}");
     let compass: usize = stdout

@@ -1,33 +1,20 @@
 //! `reckon report` of a simulated Table I Test 1 run (75 mm/s for 65 s through the
 //! controller): Table II, the regression, Table III, the heading error, SVG and PNG plots.
 
-use reckon_tests::{Harness, wait_until};
+use reckon_tests::Harness;
 use std::time::Duration;
 
 #[test]
 fn a_report_of_table_i_test_1_is_produced() {
     let harness = Harness::new("report", Duration::from_secs(200));
-    let config = harness.shipped_config(true);
-    let mut daemon = harness.command("reckond");
-    daemon.arg(&config);
-    let daemon = harness.spawn(daemon);
-    assert!(wait_until(Duration::from_secs(20), || harness
-        .service_status("heading-controller")
-        .is_some_and(|r| r["state"] == "running")));
+    let (daemon, _config) = harness.start_shipped_stack(true);
     let (ok, stdout, stderr) = harness.reckon(&["mission", "table1", "--test", "1"]);
     assert!(ok, "{stdout}{stderr}");
     let (ok, _, stderr) = harness.reckon(&["down"]);
     assert!(ok, "{stderr}");
     assert!(harness.wait_exit(daemon, Duration::from_secs(20)).is_some());
 
-    let dir = format!("/tmp/reckon-{}/mcap", harness.prefix);
-    let mut files: Vec<String> = std::fs::read_dir(&dir)
-        .unwrap()
-        .flatten()
-        .map(|e| e.path().display().to_string())
-        .filter(|p| p.ends_with(".mcap"))
-        .collect();
-    files.sort();
+    let files = harness.recordings();
     let out = harness.dir.join("report");
     let mut args = vec!["report".to_string()];
     args.extend(files);

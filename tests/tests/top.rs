@@ -1,7 +1,7 @@
 //! `reckon top` on a pseudo-terminal (rendered by pyte, a VT100 emulator, from PyPI): the
 //! screen shows every service and a pose that changes while the robot drives; q quits.
 
-use reckon_tests::{Harness, bin, wait_until};
+use reckon_tests::{Harness, bin};
 use std::time::Duration;
 
 fn python() -> std::process::Command {
@@ -17,13 +17,7 @@ fn python() -> std::process::Command {
 #[test]
 fn top_shows_the_services_and_a_changing_pose_and_quits_on_q() {
     let harness = Harness::new("top", Duration::from_secs(90));
-    let config = harness.shipped_config(true);
-    let mut daemon = harness.command("reckond");
-    daemon.arg(&config);
-    harness.spawn(daemon);
-    assert!(wait_until(Duration::from_secs(20), || harness
-        .service_status("heading-controller")
-        .is_some_and(|r| r["state"] == "running")));
+    harness.start_shipped_stack(true);
     let mut drive = harness.command("reckon");
     drive.args(["drive", "--heading", "0", "--speed", "200", "--time", "10"]);
     harness.spawn(drive);

@@ -57,8 +57,26 @@ pub struct Outcome {
     pub difference: Option<Difference>,
 }
 
-/// Replays `recording` through `estimator` (fresh, as the service starts).
-pub fn replay(mut estimator: Estimator, recording: &Recording) -> Outcome {
+/// Replays `recording` through `estimator` (fresh, as the service starts). Which compass
+/// sample the live estimator saw first is only known to ±2 (samples published while it
+/// started): each candidate is tried and the best replay (bit-identical, else the latest first
+/// difference) is returned.
+pub fn replay(estimator: Estimator, recording: &Recording) -> Outcome {
+    let mut best: Option<Outcome> = None;
+    for shift in [0i64, -1, 1, -2, 2] {
+        let outcome = replay_from(estimator, recording, shift);
+        if outcome.difference.is_none() {
+            return outcome;
+        }
+        let further = |o: &Outcome| o.difference.as_ref().map_or(usize::MAX, |d| d.frame);
+        if best.as_ref().is_none_or(|b| further(&outcome) > further(b)) {
+            best = Some(outcome);
+        }
+    }
+    best.unwrap_or_else(|| replay_from(estimator, recording, 0))
+}
+
+fn replay_from(mut estimator: Estimator, recording: &Recording, compass_shift: i64) -> Outcome {
     let by_time = |poses: &[Pose]| -> HashMap<u64, Pose> {
         poses.iter().map(|p| (p.header.acquired_ns, *p)).collect()
     };
@@ -71,13 +89,37 @@ pub fn replay(mut estimator: Estimator, recording: &Recording) -> Outcome {
         unmatched: 0,
         difference: None,
     };
-    let mut next_compass = 0usize;
-    for (frame, sample) in recording.sensors.iter().enumerate() {
+    // The live estimator may have started after the recording did: begin with the frame of its
+    // first pose (its baseline, which already yields a pose), and with the compass samples that
+    // pose had counted (the latest ones published before it).
+    let (first_frame, compass_start) = match recording.fused.first() {
+        Some(first) => {
+            let frame = recording
+                .sensors
+                .iter()
+                .position(|s| s.header.acquired_ns == first.header.acquired_ns)
+                .unwrap_or(0);
+            let counted = (first.compass_accepted + first.compass_rejected) as usize;
+            let before = recording
+                .compass
+                .iter()
+                .filter(|c| c.header.published_ns < first.header.published_ns)
+                .count();
+            let start = before as i64 - counted as i64 + compass_shift;
+            (
+                frame,
+                start.clamp(0, recording.compass.len() as i64) as usize,
+            )
+        }
+        None => (0, 0),
+    };
+    let mut next_compass = compass_start;
+    for (frame, sample) in recording.sensors.iter().enumerate().skip(first_frame) {
         let recorded = fused.get(&sample.header.acquired_ns);
         // Feed the compass samples the live estimator had seen by this frame: the recorded
         // pose's counters; without one, those published before the frame.
         let compass_due = match recorded {
-            Some(pose) => (pose.compass_accepted + pose.compass_rejected) as usize,
+            Some(pose) => compass_start + (pose.compass_accepted + pose.compass_rejected) as usize,
             None => {
                 next_compass
                     + recording.compass[next_compass.min(recording.compass.len())..]
@@ -205,8 +247,10 @@ mod tests {
             }
             let sample = frame(i, (i * 7) as u16, (i * 8) as u16);
             if let Some(mut estimates) = live.on_sensors(&sample) {
-                estimates.fused.header.acquired_ns = sample.header.acquired_ns;
-                estimates.dead_reckoning.header.acquired_ns = sample.header.acquired_ns;
+                for pose in [&mut estimates.fused, &mut estimates.dead_reckoning] {
+                    pose.header.acquired_ns = sample.header.acquired_ns;
+                    pose.header.published_ns = sample.header.published_ns + 20_000;
+                }
                 recording.fused.push(estimates.fused);
                 recording.dead_reckoning.push(estimates.dead_reckoning);
             }
@@ -223,6 +267,37 @@ mod tests {
         assert_eq!(outcome.frames, 400);
         assert_eq!(outcome.compass, 80);
         assert!(outcome.compared >= 2 * 399, "{outcome:?}");
+    }
+
+    #[test]
+    fn a_recording_that_began_before_the_estimator_replays_from_its_first_pose() {
+        let live = live_run();
+        // The recording holds 30 frames and some compass samples the estimator never saw.
+        let mut early = Recording::default();
+        for i in 0..30u64 {
+            early.sensors.push(frame(1000 + i, 0, 0));
+            early.compass.push(Compass {
+                header: SampleHeader {
+                    published_ns: i,
+                    ..SampleHeader::default()
+                },
+                valid: 1,
+                yaw_rad: 1.0,
+                field_norm_ratio: 1.0,
+                ..Compass::default()
+            });
+        }
+        early
+            .sensors
+            .iter_mut()
+            .for_each(|s| s.header.acquired_ns -= 600_000_000);
+        early.sensors.extend(live.sensors.iter().copied());
+        early.compass.extend(live.compass.iter().copied());
+        early.fused = live.fused.clone();
+        early.dead_reckoning = live.dead_reckoning.clone();
+        let outcome = replay(Estimator::default(), &early);
+        assert_eq!(outcome.difference, None, "{outcome:?}");
+        assert_eq!(outcome.frames, 400);
     }
 
     #[test]

@@ -39,17 +39,21 @@ pub fn replay_command(prefix: &Prefix, args: &ReplayArgs) -> anyhow::Result<()> 
     }
 }
 
-/// Every registry message of the files, in file order: (topic, log time, payload bytes).
-fn read_messages(args: &ReplayArgs) -> anyhow::Result<Vec<(&'static Topic, u64, Vec<u8>)>> {
+/// Every registry message of the files, in file order: (topic, log time, payload bytes);
+/// progress on stderr.
+pub fn read_messages(files: &[PathBuf]) -> anyhow::Result<Vec<(&'static Topic, u64, Vec<u8>)>> {
     let mut messages = Vec::new();
-    for (index, path) in args.files.iter().enumerate() {
+    for (index, path) in files.iter().enumerate() {
         eprintln!(
             "reading {} ({} of {})",
             path.display(),
             index + 1,
-            args.files.len()
+            files.len()
         );
         reckon_logger::files::for_each_message(path, |message| {
+            if (messages.len() + 1).is_multiple_of(200_000) {
+                eprintln!("  {} messages", messages.len() + 1);
+            }
             if let Some(topic) = message
                 .channel
                 .topic
@@ -65,7 +69,7 @@ fn read_messages(args: &ReplayArgs) -> anyhow::Result<Vec<(&'static Topic, u64, 
     Ok(messages)
 }
 
-fn decode<T: Sample>(payload: &[u8], topic: &Topic) -> anyhow::Result<T> {
+pub fn decode<T: Sample>(payload: &[u8], topic: &Topic) -> anyhow::Result<T> {
     from_bytes::<T>(payload).ok_or_else(|| {
         anyhow!(
             "a {} message of {} bytes does not fit its type ({} bytes): recorded by another build?",
@@ -81,7 +85,7 @@ fn through_odometry(args: &ReplayArgs) -> anyhow::Result<()> {
         bail!("--through odometry needs --check (compare the outputs with the recording)");
     }
     let mut recording = Recording::default();
-    for (topic, _, payload) in read_messages(args)? {
+    for (topic, _, payload) in read_messages(&args.files)? {
         match topic.name {
             name if name == registry::CREATE2_SENSORS.name => {
                 recording.sensors.push(decode(&payload, topic)?)
@@ -166,7 +170,7 @@ fn publish(prefix: &Prefix, args: &ReplayArgs) -> anyhow::Result<()> {
             args.topic.iter().any(|t| t == topic.name)
         }
     };
-    let messages: Vec<_> = read_messages(args)?
+    let messages: Vec<_> = read_messages(&args.files)?
         .into_iter()
         .filter(|(topic, _, _)| wanted(topic))
         .collect();
@@ -186,6 +190,12 @@ fn publish(prefix: &Prefix, args: &ReplayArgs) -> anyhow::Result<()> {
         args.rate,
         prefix.as_str()
     );
+    // Every topic of the recording exists from the start, so tools can attach at once.
+    for (topic, _, _) in &messages {
+        if !publishers.contains_key(topic.name) {
+            publishers.insert(topic.name, registry::visit(topic, MakePublisher(&node))?);
+        }
+    }
     let mut next_report_ns = start_ns + 1_000_000_000;
     for (index, (topic, log_ns, payload)) in messages.iter().enumerate() {
         if stop.is_set() {
@@ -195,9 +205,6 @@ fn publish(prefix: &Prefix, args: &ReplayArgs) -> anyhow::Result<()> {
         let now = monotonic_ns();
         if due_ns > now {
             std::thread::sleep(Duration::from_nanos(due_ns - now));
-        }
-        if !publishers.contains_key(topic.name) {
-            publishers.insert(topic.name, registry::visit(topic, MakePublisher(&node))?);
         }
         if let Some(republish) = publishers.get_mut(topic.name) {
             republish(payload, shift_ns)?;

@@ -4,11 +4,11 @@
 //! the rejected glitches (Table III) and the heading error over time; SVG and PNG plots and a
 //! Markdown summary.
 
+use crate::replay::{decode, read_messages};
 use crate::svg::{Chart, Series, png, render};
 use anyhow::{Context, bail};
 use reckon_ipc_types::constants::wrap_angle;
-use reckon_ipc_types::layout::from_bytes;
-use reckon_ipc_types::registry::{self, Sample};
+use reckon_ipc_types::registry;
 use reckon_ipc_types::{Create2Sensors, Pose, SimTruth};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -168,56 +168,20 @@ pub fn regression(points: &[(f64, f64)]) -> Option<(f64, f64, f64)> {
 
 fn read(args: &ReportArgs) -> anyhow::Result<Run> {
     let mut run = Run::default();
-    let mut first_ns: Option<u64> = None;
-    let mut messages = 0u64;
-    for (index, path) in args.files.iter().enumerate() {
-        eprintln!(
-            "reading {} ({} of {})",
-            path.display(),
-            index + 1,
-            args.files.len()
-        );
-        let mut failure: Option<anyhow::Error> = None;
-        reckon_logger::files::for_each_message(path, |message| {
-            messages += 1;
-            if messages.is_multiple_of(200_000) {
-                eprintln!("  {messages} messages");
+    let messages = read_messages(&args.files)?;
+    let first_ns = messages.first().map_or(0, |m| m.1);
+    for (topic, log_ns, payload) in &messages {
+        let t = log_ns.saturating_sub(first_ns) as f64 * 1e-9;
+        match topic.name {
+            n if n == registry::CREATE2_SENSORS.name => {
+                run.sensors.push((t, decode(payload, topic)?))
             }
-            let Some(topic) = message
-                .channel
-                .topic
-                .strip_prefix('/')
-                .and_then(registry::find)
-            else {
-                return;
-            };
-            let payload = message.data.get(4..).unwrap_or(&[]);
-            let first = *first_ns.get_or_insert(message.log_time);
-            let t = message.log_time.saturating_sub(first) as f64 * 1e-9;
-            let result = match topic.name {
-                n if n == registry::CREATE2_SENSORS.name => {
-                    decode(payload, topic).map(|s| run.sensors.push((t, s)))
-                }
-                n if n == registry::FUSED_POSE.name => {
-                    decode(payload, topic).map(|s| run.fused.push((t, s)))
-                }
-                n if n == registry::DEAD_RECKONING.name => {
-                    decode(payload, topic).map(|s| run.dead_reckoning.push((t, s)))
-                }
-                n if n == registry::SIM_TRUTH.name => {
-                    decode(payload, topic).map(|s| run.truth.push((t, s)))
-                }
-                _ => Ok(()),
-            };
-            if let Err(error) = result
-                && failure.is_none()
-            {
-                failure = Some(error);
+            n if n == registry::FUSED_POSE.name => run.fused.push((t, decode(payload, topic)?)),
+            n if n == registry::DEAD_RECKONING.name => {
+                run.dead_reckoning.push((t, decode(payload, topic)?))
             }
-        })
-        .with_context(|| format!("{}: not a readable MCAP recording", path.display()))?;
-        if let Some(error) = failure {
-            return Err(error);
+            n if n == registry::SIM_TRUTH.name => run.truth.push((t, decode(payload, topic)?)),
+            _ => {}
         }
     }
     for series in [&mut run.fused, &mut run.dead_reckoning] {
@@ -226,16 +190,6 @@ fn read(args: &ReportArgs) -> anyhow::Result<Run> {
     run.sensors.sort_by(|a, b| a.0.total_cmp(&b.0));
     run.truth.sort_by(|a, b| a.0.total_cmp(&b.0));
     Ok(run)
-}
-
-fn decode<T: Sample>(payload: &[u8], topic: &registry::Topic) -> anyhow::Result<T> {
-    from_bytes::<T>(payload).ok_or_else(|| {
-        anyhow::anyhow!(
-            "a {} message of {} bytes does not fit its type: recorded by another build?",
-            topic.name,
-            payload.len()
-        )
-    })
 }
 
 fn write_chart(dir: &Path, name: &str, chart: &Chart) -> anyhow::Result<()> {
