@@ -322,6 +322,23 @@ pub fn remove_shm(prefix: &str) {
     reckon_kit::node::remove_prefix_files(prefix);
 }
 
+/// The Python of the test venv (`RECKON_PYTHON`, else `.venv/bin/python`), with the clients the
+/// tests run; fails the test with a hint when it is missing.
+pub fn python() -> Command {
+    let python = std::env::var("RECKON_PYTHON")
+        .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python").into());
+    assert!(
+        Path::new(&python).exists(),
+        "{python} is missing: run ./tests/run-all.sh, which installs the Python test clients"
+    );
+    Command::new(python)
+}
+
+/// Path of a script in `tests/python/`.
+pub fn python_script(name: &str) -> String {
+    format!("{}/python/{name}", env!("CARGO_MANIFEST_DIR"))
+}
+
 /// Lines of a child's output, read on a thread so a wait can time out.
 pub struct Lines {
     receiver: std::sync::mpsc::Receiver<String>,

@@ -3,20 +3,8 @@
 
 use reckon_ipc_types::{HeadingSetpoint, registry};
 use reckon_kit::{TopicPublisher, monotonic_ns};
-use reckon_tests::{Harness, wait_until};
-use std::process::Command;
+use reckon_tests::{Harness, python, python_script, wait_until};
 use std::time::Duration;
-
-fn python() -> Command {
-    let python = std::env::var("RECKON_PYTHON").unwrap_or_else(|_| {
-        concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python").to_string()
-    });
-    assert!(
-        std::path::Path::new(&python).exists(),
-        "{python} is missing: run ./tests/run-all.sh"
-    );
-    Command::new(python)
-}
 
 fn check_files(harness: &Harness, dir: &std::path::Path) -> serde_json::Value {
     let files: Vec<String> = std::fs::read_dir(dir)
@@ -30,9 +18,7 @@ fn check_files(harness: &Harness, dir: &std::path::Path) -> serde_json::Value {
     );
     assert!(!files.is_empty());
     let mut check = python();
-    check
-        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/python/mcap_check.py"))
-        .args(&files);
+    check.arg(python_script("mcap_check.py")).args(&files);
     let output = harness.run(check);
     assert!(
         output.status.success(),

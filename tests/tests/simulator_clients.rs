@@ -1,25 +1,8 @@
 //! The simulator against two Python clients someone else wrote (pycreate2 and yarc, from PyPI):
 //! they must find it indistinguishable from a robot for what they do.
 
-use reckon_tests::Harness;
-use std::process::Command;
+use reckon_tests::{Harness, python, python_script};
 use std::time::Duration;
-
-fn python() -> Command {
-    let python = std::env::var("RECKON_PYTHON").unwrap_or_else(|_| {
-        let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python");
-        venv.to_string()
-    });
-    assert!(
-        std::path::Path::new(&python).exists(),
-        "{python} is missing: run ./tests/run-all.sh, which installs the Python test clients"
-    );
-    Command::new(python)
-}
-
-fn client_script(name: &str) -> String {
-    format!("{}/python/{name}", env!("CARGO_MANIFEST_DIR"))
-}
 
 fn truth(harness: &Harness) -> serde_json::Value {
     let mut echo = harness.command("reckon");
@@ -38,7 +21,7 @@ fn pycreate2_drives_the_simulator_and_reads_the_predicted_encoder_counts() {
     let harness = Harness::new("pycreate2", Duration::from_secs(90));
     let (_sim, _lines, link) = harness.start_sim(&[]);
     let mut client = python();
-    client.arg(client_script("pycreate2_client.py")).arg(&link);
+    client.arg(python_script("pycreate2_client.py")).arg(&link);
     let output = harness.run(client);
     assert!(
         output.status.success(),
@@ -88,7 +71,7 @@ fn yarc_streams_100_clean_frames_at_15_ms_and_queries_a_list() {
     let harness = Harness::new("yarc", Duration::from_secs(90));
     let (_sim, _lines, link) = harness.start_sim(&[]);
     let mut client = python();
-    client.arg(client_script("yarc_client.py")).arg(&link);
+    client.arg(python_script("yarc_client.py")).arg(&link);
     let output = harness.run(client);
     assert!(
         output.status.success(),

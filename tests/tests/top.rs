@@ -1,18 +1,8 @@
 //! `reckon top` on a pseudo-terminal (rendered by pyte, a VT100 emulator, from PyPI): the
 //! screen shows every service and a pose that changes while the robot drives; q quits.
 
-use reckon_tests::{Harness, bin};
+use reckon_tests::{Harness, bin, python, python_script};
 use std::time::Duration;
-
-fn python() -> std::process::Command {
-    let python = std::env::var("RECKON_PYTHON")
-        .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python").into());
-    assert!(
-        std::path::Path::new(&python).exists(),
-        "{python} is missing: run ./tests/run-all.sh, which installs the Python test clients"
-    );
-    std::process::Command::new(python)
-}
 
 #[test]
 fn top_shows_the_services_and_a_changing_pose_and_quits_on_q() {
@@ -24,7 +14,7 @@ fn top_shows_the_services_and_a_changing_pose_and_quits_on_q() {
 
     let mut screen = python();
     screen
-        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/python/top_screen.py"))
+        .arg(python_script("top_screen.py"))
         .args(["3", "5.5"])
         .arg(bin("reckon"))
         .args(["top", "--period-ms", "250"])
