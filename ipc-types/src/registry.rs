@@ -145,7 +145,8 @@ pub const SETPOINT: &Topic = &Topic {
     name: "control/setpoint",
     kind: PayloadKind::HeadingSetpoint,
     rate_hz: 0.0,
-    history_depth: 8,
+    // Tools send setpoints at 10 Hz: 6 s of them for a logger that restarts.
+    history_depth: 64,
     max_publishers: 4,
     publisher: "reckon drive/turn",
     description: "heading setpoints (hold, turn in place, stop)",

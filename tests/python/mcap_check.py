@@ -28,7 +28,9 @@ for path in sorted(sys.argv[1:]):
             decoded_ok[topic] = decoded_ok.get(topic, 0) + 1
             header = getattr(decoded, "header", None)
             if header is not None and schema.name.startswith("reckon_msgs/"):
-                key = (topic, getattr(decoded, "pid", 0) if topic == "/reckon/heartbeat" else 0)
+                # Each publisher of a topic has its own channel (named in its metadata) and
+                # its own sequence numbers.
+                key = (topic, channel.metadata.get("publisher", ""))
                 previous = last_sequence.get(key)
                 if previous is not None and header.sequence > previous + 1:
                     gaps.setdefault(topic, []).append([previous, header.sequence])

@@ -11,9 +11,20 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// The directory holding the project's binaries (the test's own profile).
+pub mod scenario;
+
+/// The directory holding the project's binaries: `RECKON_BIN_DIR`, else the running binary's
+/// own dir when the daemon is next to it (e.g. `reckon-soak`), else the test's profile dir.
 pub fn bin_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os("RECKON_BIN_DIR") {
+        return PathBuf::from(dir);
+    }
     let exe = std::env::current_exe().expect("test executable path");
+    if let Some(dir) = exe.parent()
+        && dir.join("reckond").exists()
+    {
+        return dir.to_path_buf();
+    }
     // target/<profile>/deps/<test>-<hash>
     let dir = exe
         .parent()

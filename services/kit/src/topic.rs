@@ -322,6 +322,13 @@ impl<T: Sample> TopicSubscriber<T> {
     /// Clears pending wake-ups, then hands every queued sample to `on_sample`, oldest first.
     /// Returns how many there were.
     pub fn drain(&self, mut on_sample: impl FnMut(&T)) -> anyhow::Result<usize> {
+        self.drain_with_origin(|sample, _| on_sample(sample))
+    }
+
+    /// [`TopicSubscriber::drain`], with each sample's origin: an id of the publisher that sent
+    /// it (64 bits of iceoryx2's unique publisher id), so samples of several publishers on one
+    /// topic can be told apart (each has its own sequence numbers).
+    pub fn drain_with_origin(&self, mut on_sample: impl FnMut(&T, u64)) -> anyhow::Result<usize> {
         // Consume the notifications first, so a sample sent after the receive loop still
         // wakes the WaitSet again.
         let _ = self.listener.try_wait(|_| {});
@@ -330,7 +337,8 @@ impl<T: Sample> TopicSubscriber<T> {
             match self.subscriber.receive() {
                 Ok(Some(sample)) => {
                     count += 1;
-                    on_sample(sample.payload());
+                    let id = sample.header().publisher_id().value();
+                    on_sample(sample.payload(), (id ^ (id >> 64)) as u64);
                 }
                 Ok(None) => return Ok(count),
                 Err(error) => {

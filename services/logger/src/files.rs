@@ -21,9 +21,20 @@ pub fn mcap_topic(topic: &Topic) -> String {
     format!("/{}", topic.name)
 }
 
-/// Which publisher stream a sample belongs to, for gap detection: one per topic, except the
-/// shared heartbeat topic, where each process (pid) has its own sequence.
-pub fn stream_key(topic: &Topic, payload: &[u8]) -> u64 {
+/// Channel metadata key naming the publisher of a channel's samples (hex of its origin).
+pub const PUBLISHER_KEY: &str = "publisher";
+
+/// Which publisher stream a message belongs to, for gap detection: each publisher has its own
+/// sequence numbers, and each (topic, publisher) has its own channel, named in the channel's
+/// metadata. Files without it (older ones) fall back to the pid on the heartbeat topic.
+pub fn stream_key(topic: &Topic, channel: &mcap::Channel<'_>, payload: &[u8]) -> u64 {
+    if let Some(origin) = channel
+        .metadata
+        .get(PUBLISHER_KEY)
+        .and_then(|hex| u64::from_str_radix(hex, 16).ok())
+    {
+        return origin;
+    }
     match topic.kind {
         PayloadKind::Heartbeat => payload
             .get(24..28)
@@ -76,8 +87,10 @@ pub struct FileOptions {
 /// Channels of one file.
 #[derive(Debug, Default, Clone)]
 pub struct Channels {
-    /// Registry topic name → channel id.
-    pub topics: HashMap<&'static str, u16>,
+    /// Registry topic name → schema id.
+    pub schemas: HashMap<&'static str, u16>,
+    /// (registry topic name, publisher origin) → channel id, added as publishers appear.
+    pub streams: HashMap<(&'static str, u64), u16>,
     /// `/odometry/fused/pose`, `/odometry/dead_reckoning/pose`.
     pub fused_pose: u16,
     /// `/odometry/dead_reckoning/pose`.
@@ -141,8 +154,8 @@ pub fn utc_stamp(realtime_ns: u64) -> String {
 }
 
 impl ActiveFile {
-    /// Creates `dir/reckon-<utc>-<index>.mcap.active`, registers every channel, writes the
-    /// metadata and flushes, so even an empty file names its channels.
+    /// Creates `dir/reckon-<utc>-<index>.mcap.active`, registers every schema (a channel per
+    /// publisher of a topic is added with its first sample), writes the metadata and flushes.
     pub fn create(options: &FileOptions, index: u32, now_ns: u64) -> anyhow::Result<Self> {
         std::fs::create_dir_all(&options.dir)
             .with_context(|| format!("creating {}", options.dir.display()))?;
@@ -154,6 +167,19 @@ impl ActiveFile {
         let final_path = options.dir.join(format!("{stem}.mcap"));
         let file = File::create_new(&active_path)
             .with_context(|| format!("creating {}", active_path.display()))?;
+        Self::start(options, file, active_path.clone(), final_path, now_ns).inspect_err(|_| {
+            // A file without even its header (e.g. on a full disk) holds nothing: remove it.
+            let _ = std::fs::remove_file(&active_path);
+        })
+    }
+
+    fn start(
+        options: &FileOptions,
+        file: File,
+        active_path: PathBuf,
+        final_path: PathBuf,
+        now_ns: u64,
+    ) -> anyhow::Result<Self> {
         let sync = file.try_clone()?;
         let write_options = WriteOptions::new()
             .compression(Some(Compression::Zstd))
@@ -167,8 +193,7 @@ impl ActiveFile {
         for topic in TOPICS {
             let (schema_name, schema_text) = reckon_ipc_types::registry::visit(topic, SchemaOf);
             let schema = writer.add_schema(schema_name, "ros2msg", schema_text.as_bytes())?;
-            let channel = writer.add_channel(schema, &mcap_topic(topic), "cdr", &no_metadata)?;
-            channels.topics.insert(topic.name, channel);
+            channels.schemas.insert(topic.name, schema);
         }
         let pose_schema = writer.add_schema(
             "foxglove_msgs/msg/PoseInFrame",
@@ -241,16 +266,30 @@ impl ActiveFile {
         Ok(())
     }
 
-    /// Writes a registry sample (CDR header + its bytes) using `buffer`.
+    /// Writes a registry sample (CDR header + its bytes) of the publisher `origin` using
+    /// `buffer`.
     pub fn write_sample(
         &mut self,
-        topic: &Topic,
+        topic: &'static Topic,
         payload: &[u8],
         header: &SampleHeader,
+        origin: u64,
         buffer: &mut Vec<u8>,
     ) -> anyhow::Result<()> {
-        let Some(channel) = self.channels.topics.get(topic.name).copied() else {
-            bail!("no channel for {}", topic.name)
+        let channel = match self.channels.streams.get(&(topic.name, origin)) {
+            Some(channel) => *channel,
+            None => {
+                let Some(schema) = self.channels.schemas.get(topic.name).copied() else {
+                    bail!("no schema for {}", topic.name)
+                };
+                let metadata =
+                    BTreeMap::from([(PUBLISHER_KEY.to_string(), format!("{origin:016x}"))]);
+                let channel =
+                    self.writer
+                        .add_channel(schema, &mcap_topic(topic), "cdr", &metadata)?;
+                self.channels.streams.insert((topic.name, origin), channel);
+                channel
+            }
         };
         buffer.clear();
         buffer.extend_from_slice(&CDR_HEADER);
@@ -447,7 +486,10 @@ pub fn last_seen(files: &[PathBuf]) -> LastSeen {
             };
             let payload = message.data.get(4..).unwrap_or(&[]);
             if let Some(header) = payload_header(payload) {
-                let key = (topic.name.to_string(), stream_key(topic, payload));
+                let key = (
+                    topic.name.to_string(),
+                    stream_key(topic, &message.channel, payload),
+                );
                 let entry = seen.entry(key).or_insert((0, 0));
                 if header.published_ns >= entry.1 {
                     *entry = (header.sequence, header.published_ns);
@@ -515,7 +557,10 @@ pub fn info(path: &Path) -> anyhow::Result<FileInfo> {
         {
             let payload = message.data.get(4..).unwrap_or(&[]);
             if let Some(header) = payload_header(payload) {
-                let key = (topic.name.to_string(), stream_key(topic, payload));
+                let key = (
+                    topic.name.to_string(),
+                    stream_key(topic, &message.channel, payload),
+                );
                 if let Some(previous) = last.insert(key, header.sequence)
                     && header.sequence > previous + 1
                 {
@@ -551,8 +596,143 @@ pub fn info(path: &Path) -> anyhow::Result<FileInfo> {
     Ok(result)
 }
 
+/// A run of samples missing from the union of some recordings.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct SequenceGap {
+    /// Registry topic name.
+    pub topic: String,
+    /// Publisher stream within the topic (the pid on the heartbeat topic, else 0).
+    pub stream: u64,
+    /// First missing sequence number.
+    pub first_missing: u64,
+    /// Last missing sequence number.
+    pub last_missing: u64,
+    /// The logger wrote a "data loss" record for it (loss it saw and could not avoid).
+    pub recorded: bool,
+}
+
+/// `reckon log check`: sequence continuity across the union of recordings.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct UnionCheck {
+    /// Files read.
+    pub files: usize,
+    /// reckon samples read (duplicates across files counted once).
+    pub samples: u64,
+    /// The same sample in more than one file (a restarted logger re-reading history).
+    pub duplicates: u64,
+    /// Publisher restarts seen (a stream's sequence starting again).
+    pub publisher_restarts: u64,
+    /// Every gap, in topic order.
+    pub gaps: Vec<SequenceGap>,
+}
+
+impl UnionCheck {
+    /// Samples missing without a record of their loss.
+    pub fn unexplained_missing(&self) -> u64 {
+        self.gaps
+            .iter()
+            .filter(|g| !g.recorded)
+            .map(|g| g.last_missing - g.first_missing + 1)
+            .sum()
+    }
+
+    /// Samples missing in all.
+    pub fn missing(&self) -> u64 {
+        self.gaps
+            .iter()
+            .map(|g| g.last_missing - g.first_missing + 1)
+            .sum()
+    }
+}
+
+/// A loss the logger recorded: "data loss: N samples of TOPIC missing (sequence A to B)".
+fn parse_loss_record(text: &str) -> Option<(String, u64, u64)> {
+    let rest = &text[text.find("data loss: ")? + "data loss: ".len()..];
+    let (_, rest) = rest.split_once(" samples of ")?;
+    let (topic, rest) = rest.split_once(" missing (sequence ")?;
+    let (first, rest) = rest.split_once(" to ")?;
+    let last: String = rest.chars().take_while(char::is_ascii_digit).collect();
+    Some((topic.to_string(), first.parse().ok()?, last.parse().ok()?))
+}
+
+/// Reads every file and checks that each publisher stream's sequence numbers have no hole in
+/// the union of the files (the logger's rotation and restarts split one stream over files).
+/// A stream whose sequence falls back to an earlier number started again (its publisher
+/// restarted); losses the logger recorded are marked as such.
+pub fn check_union(paths: &[PathBuf]) -> anyhow::Result<UnionCheck> {
+    // (topic, stream) → (published_ns, sequence) of every sample.
+    let mut streams: BTreeMap<(String, u64), Vec<(u64, u64)>> = BTreeMap::new();
+    let mut recorded: Vec<(String, u64, u64)> = Vec::new();
+    for path in paths {
+        for_each_message(path, |message| {
+            let name = message.channel.topic.strip_prefix('/').unwrap_or("");
+            if name == "daemon/events/log" {
+                let text = String::from_utf8_lossy(&message.data);
+                if let Some(loss) = parse_loss_record(&text) {
+                    recorded.push(loss);
+                }
+                return;
+            }
+            let Some(topic) = reckon_ipc_types::registry::find(name) else {
+                return;
+            };
+            let payload = message.data.get(4..).unwrap_or(&[]);
+            if let Some(header) = payload_header(payload) {
+                streams
+                    .entry((
+                        topic.name.to_string(),
+                        stream_key(topic, &message.channel, payload),
+                    ))
+                    .or_default()
+                    .push((header.published_ns, header.sequence));
+            }
+        })?;
+    }
+    let mut check = UnionCheck {
+        files: paths.len(),
+        ..UnionCheck::default()
+    };
+    for ((topic, stream), mut samples) in streams {
+        samples.sort_unstable();
+        let before = samples.len();
+        samples.dedup();
+        check.duplicates += (before - samples.len()) as u64;
+        check.samples += samples.len() as u64;
+        for pair in samples.windows(2) {
+            let (previous, next) = (pair[0].1, pair[1].1);
+            if next < previous {
+                check.publisher_restarts += 1;
+            } else if next > previous + 1 {
+                let (first, last) = (previous + 1, next - 1);
+                let was_recorded = recorded
+                    .iter()
+                    .any(|(t, a, b)| *t == topic && *a <= first && last <= *b);
+                check.gaps.push(SequenceGap {
+                    topic: topic.clone(),
+                    stream,
+                    first_missing: first,
+                    last_missing: last,
+                    recorded: was_recorded,
+                });
+            }
+        }
+    }
+    Ok(check)
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn loss_records_parse_back() {
+        assert_eq!(
+            super::parse_loss_record(
+                "\u{0}\u{1}data loss: 3 samples of odometry/fused missing (sequence 10 to 12)\u{0}"
+            ),
+            Some(("odometry/fused".to_string(), 10, 12))
+        );
+        assert_eq!(super::parse_loss_record("data loss: nonsense"), None);
+    }
+
     #[test]
     fn utc_stamps_are_civil_dates() {
         assert_eq!(super::utc_stamp(0), "19700101T000000");

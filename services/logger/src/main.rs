@@ -46,9 +46,15 @@ trait Recordable {
 impl<T: Sample> Recordable for TopicSubscriber<T> {
     fn drain_into(&self, recorder: &mut Recorder) -> anyhow::Result<usize> {
         let topic = self.topic();
-        self.drain(|sample| {
+        self.drain_with_origin(|sample, origin| {
             if let Some(bytes) = reckon_ipc_types::layout::as_bytes(sample) {
-                recorder.record(topic, bytes, sample.header(), reckon_kit::monotonic_ns());
+                recorder.record(
+                    topic,
+                    bytes,
+                    sample.header(),
+                    origin,
+                    reckon_kit::monotonic_ns(),
+                );
             }
         })
     }

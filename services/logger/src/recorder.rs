@@ -2,7 +2,7 @@
 //! sequence gaps explicitly, adds the Foxglove views, flushes every second, rotates.
 
 use crate::cdr::{self, CdrWriter};
-use crate::files::{ActiveFile, FileOptions, LastSeen, stream_key};
+use crate::files::{ActiveFile, FileOptions, LastSeen};
 use reckon_ipc_types::{SampleHeader, Topic, registry};
 use std::collections::HashMap;
 
@@ -30,6 +30,9 @@ pub struct Recorder {
     file: Option<ActiveFile>,
     next_index: u32,
     last: HashMap<(&'static str, u64), (u64, u64)>,
+    /// `last` as of the last successful flush: after a write error the recorder falls back to
+    /// it, so what the failed file did not keep is reported as lost in the next file.
+    durable: HashMap<(&'static str, u64), (u64, u64)>,
     /// What earlier runs already wrote: the last publish time per topic stream. Samples at or
     /// before it (the publishers' history after a restart) are skipped.
     already_written: HashMap<(&'static str, u64), u64>,
@@ -64,6 +67,7 @@ impl Recorder {
             options,
             file: None,
             next_index: first_index,
+            durable: last.clone(),
             last,
             already_written,
             last_flush_ns: 0,
@@ -97,6 +101,7 @@ impl Recorder {
 
     fn fail(&mut self, error: anyhow::Error, now_ns: u64) {
         self.stats.write_errors += 1;
+        self.last.clone_from(&self.durable);
         tracing::error!(
             "writing the log failed: {error:#} (disk full?); this file is closed as it is, a new one is tried in 5 s"
         );
@@ -105,15 +110,17 @@ impl Recorder {
         self.retry_after_ns = now_ns + 5_000_000_000;
     }
 
-    /// Records one sample of `topic`: `payload` is its bytes.
+    /// Records one sample of `topic` from the publisher `origin` (see
+    /// `TopicSubscriber::drain_with_origin`): `payload` is its bytes.
     pub fn record(
         &mut self,
         topic: &'static Topic,
         payload: &[u8],
         header: &SampleHeader,
+        origin: u64,
         now_ns: u64,
     ) {
-        let key = stream_key(topic, payload);
+        let key = origin;
         if self
             .already_written
             .get(&(topic.name, key))
@@ -128,16 +135,16 @@ impl Recorder {
             }
             _ => None,
         };
-        self.last
-            .insert((topic.name, key), (header.sequence, header.published_ns));
         if !self.ensure_file(now_ns) {
-            self.stats.lost += 1;
+            // Counted (and recorded) as a gap when a file can be written again.
             return;
         }
+        self.last
+            .insert((topic.name, key), (header.sequence, header.published_ns));
         let Some(file) = self.file.as_mut() else {
             return;
         };
-        let mut result = file.write_sample(topic, payload, header, &mut self.buffer);
+        let mut result = file.write_sample(topic, payload, header, origin, &mut self.buffer);
         if let Some((previous, next)) = gap {
             let missing = next - previous - 1;
             self.stats.lost += missing;
@@ -228,10 +235,15 @@ impl Recorder {
     pub fn tick(&mut self, now_ns: u64) {
         if now_ns.saturating_sub(self.last_flush_ns) >= FLUSH_PERIOD_NS {
             self.last_flush_ns = now_ns;
-            if let Some(file) = self.file.as_mut()
-                && let Err(error) = file.flush()
-            {
-                self.fail(error, now_ns);
+            if let Some(file) = self.file.as_mut() {
+                match file.flush() {
+                    Ok(()) => {
+                        for (key, value) in &self.last {
+                            self.durable.insert(*key, *value);
+                        }
+                    }
+                    Err(error) => self.fail(error, now_ns),
+                }
             }
         }
         self.rotate_if_due(now_ns);
@@ -243,6 +255,9 @@ impl Recorder {
             let messages = file.messages;
             match file.finish() {
                 Ok(path) => {
+                    for (key, value) in &self.last {
+                        self.durable.insert(*key, *value);
+                    }
                     self.stats.files_finished += 1;
                     tracing::info!(path = %path.display(), messages, "log file finished");
                 }

@@ -221,48 +221,62 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut failure: Option<anyhow::Error> = None;
 
     loop {
-        let result = waitset.wait_and_process_once(|id| {
-            let now = reckon_kit::monotonic_ns();
-            if id.has_event_from(&command_guard) {
-                if let Err(error) = commands.drain(|command| arbiter.on_command(command, now)) {
-                    failure = Some(error);
-                    return CallbackProgression::Stop;
-                }
-                // A new command is always sent, so the robot hears from us at the command rate.
-                last_sent = None;
-            }
-            if id.has_event_from(&tick) {
-                let state = match shared.link.load(Ordering::Relaxed) {
-                    link_state::UP => heartbeat_state::RUNNING,
-                    _ => heartbeat_state::DEGRADED,
-                };
-                heartbeat.beat_or_warn(state);
-            }
-            arbiter.on_wheel_drop(shared.wheel_dropped.load(Ordering::Relaxed));
-            let (left, right, reason) = arbiter.wheel_speeds(now);
-            if reason != last_reason {
-                match reason {
-                    DriveReason::DeadMan => tracing::warn!(
-                        "no wheel command for {} ms: stopping the wheels",
-                        config.dead_man_ms
-                    ),
-                    DriveReason::Expired => {
-                        tracing::info!("wheel command expired: stopping the wheels")
+        // Wake for a command, the heartbeat tick, or the moment the current command stops
+        // being followed (its validity or the dead-man), whichever comes first.
+        let timeout = arbiter
+            .next_deadline_ns()
+            .map(|deadline| deadline.saturating_sub(reckon_kit::monotonic_ns()))
+            .filter(|ns| *ns > 0)
+            .map_or(reckon_kit::heartbeat::HEARTBEAT_PERIOD, |ns| {
+                Duration::from_nanos(ns + 1_000_000).min(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
+            });
+        let result = waitset.wait_and_process_once_with_timeout(
+            |id| {
+                let now = reckon_kit::monotonic_ns();
+                if id.has_event_from(&command_guard) {
+                    if let Err(error) = commands.drain(|command| arbiter.on_command(command, now)) {
+                        failure = Some(error);
+                        return CallbackProgression::Stop;
                     }
-                    DriveReason::WheelDrop => tracing::warn!("wheel drop: wheels stopped"),
-                    _ => {}
+                    // A new command is always sent, so the robot hears from us at the command
+                    // rate.
+                    last_sent = None;
                 }
-                last_reason = reason;
-            }
-            if last_sent != Some((left, right))
-                && shared.write(oi::drive_direct(left, right).as_slice())
-            {
-                last_sent = Some((left, right));
-            }
-            CallbackProgression::Continue
-        });
+                if id.has_event_from(&tick) {
+                    let state = match shared.link.load(Ordering::Relaxed) {
+                        link_state::UP => heartbeat_state::RUNNING,
+                        _ => heartbeat_state::DEGRADED,
+                    };
+                    heartbeat.beat_or_warn(state);
+                }
+                CallbackProgression::Continue
+            },
+            timeout,
+        );
         if let Some(error) = failure.take() {
             return Err(error);
+        }
+        let now = reckon_kit::monotonic_ns();
+        arbiter.on_wheel_drop(shared.wheel_dropped.load(Ordering::Relaxed));
+        let (left, right, reason) = arbiter.wheel_speeds(now);
+        if reason != last_reason {
+            match reason {
+                DriveReason::DeadMan => tracing::warn!(
+                    "no wheel command for {} ms: stopping the wheels",
+                    config.dead_man_ms
+                ),
+                DriveReason::Expired => {
+                    tracing::info!("wheel command expired: stopping the wheels")
+                }
+                DriveReason::WheelDrop => tracing::warn!("wheel drop: wheels stopped"),
+                _ => {}
+            }
+            last_reason = reason;
+        }
+        if last_sent != Some((left, right))
+            && shared.write(oi::drive_direct(left, right).as_slice())
+        {
+            last_sent = Some((left, right));
         }
         match reckon_kit::node::keep_running(result) {
             Ok(true) => {}
@@ -287,6 +301,21 @@ fn run(args: Args) -> anyhow::Result<()> {
 }
 
 fn open_port(path: &Path) -> anyhow::Result<TTYPort> {
+    // A regular file or a directory would fail later with ENOTTY ("Not a typewriter").
+    if let Ok(meta) = std::fs::metadata(path) {
+        use std::os::unix::fs::FileTypeExt;
+        if !meta.file_type().is_char_device() {
+            anyhow::bail!(
+                "{} is not a serial device (it is a {}); give the Create 2's port, e.g. /dev/ttyUSB0",
+                path.display(),
+                if meta.is_dir() {
+                    "directory"
+                } else {
+                    "regular file or socket"
+                }
+            );
+        }
+    }
     let port = serialport::new(path.to_string_lossy(), reckon_ipc_types::constants::OI_BAUD)
         .data_bits(serialport::DataBits::Eight)
         .parity(serialport::Parity::None)
