@@ -3,8 +3,10 @@
 
 mod accuracy;
 mod control;
+mod cost;
 mod daemon;
 mod logging;
+mod pipeline;
 mod serial;
 mod stats;
 
@@ -46,6 +48,28 @@ enum Command {
         #[arg(long, default_value_t = 10.0)]
         idle_s: f64,
     },
+    /// Control-loop latency: reckon's three hops against Unix sockets, Zenoh and bare
+    /// iceoryx2 events (Zenoh with `--features zenoh`).
+    Loop {
+        /// Loops to time per pipeline.
+        #[arg(long, default_value_t = 2000)]
+        samples: usize,
+    },
+    /// CPU and memory of the whole stack, growth with watching tools, the logger at 10×.
+    Cost {
+        /// Seconds of the whole-stack measurement (the others take half).
+        #[arg(long, default_value_t = 30.0)]
+        seconds: f64,
+        /// Loops to time per watcher count (half this).
+        #[arg(long, default_value_t = 2000)]
+        samples: usize,
+    },
+    /// (internal) A relay of the loop comparison.
+    #[command(hide = true)]
+    Relay(pipeline::RelayArgs),
+    /// (internal) A tool that subscribes to every topic and drains it.
+    #[command(hide = true)]
+    Watch,
     /// Every benchmark; writes the Markdown report.
     All {
         /// Where to write the report.
@@ -95,6 +119,12 @@ fn main() -> anyhow::Result<()> {
         Command::Restart { kills, idle_s } => {
             println!("{}", daemon::restart_latency(&bin_dir(), kills, idle_s)?)
         }
+        Command::Loop { samples } => println!("{}", pipeline::loop_report(&bin_dir(), samples)?),
+        Command::Cost { seconds, samples } => {
+            println!("{}", cost::report(&bin_dir(), seconds, samples)?)
+        }
+        Command::Relay(args) => pipeline::relay(&args)?,
+        Command::Watch => pipeline::watch()?,
         Command::All { write } => {
             eprintln!("[0/3] estimator accuracy and step time");
             let (accuracy_table, accuracy_met) = accuracy::report();
@@ -106,14 +136,20 @@ fn main() -> anyhow::Result<()> {
             let latency = serial::driver_latency(&bin_dir(), 2000)?;
             eprintln!("[3/3] restart latency (100 kills) and idle CPU");
             let restart = daemon::restart_latency(&bin_dir(), 100, 10.0)?;
-            eprintln!("[4/4] logger throughput and CPU at the stack's rate (20 s)");
+            eprintln!("[4/6] logger throughput and CPU at the stack's rate (20 s)");
             let logger = logging::report(&bin_dir())?;
+            eprintln!("[5/6] control-loop latency: reckon, Unix sockets, Zenoh, iceoryx2 events");
+            let pipeline = pipeline::loop_report(&bin_dir(), 2000)?;
+            eprintln!(
+                "[6/6] the whole stack's CPU and memory, growth with watchers, logger at 10×"
+            );
+            let cost = cost::report(&bin_dir(), 30.0, 2000)?;
             let stamp = format!(
                 "{} UTC",
                 reckon_logger::files::utc_stamp(reckon_kit::clock::realtime_ns())
             );
             let report = format!(
-                "# reckon benchmarks\n\nWritten by `cargo run --release -p reckon-bench -- all` on {}. \
+                "# reckon benchmarks\n\nWritten by `cargo run --release -p reckon-bench --features zenoh -- all` on {}. \
 Machine: {}. These machines are shared and noisy: figures vary between runs; tests never assert them.\n\n\
 ## Estimator accuracy: the paper's Table I runs\n\n\
 `reckon-bench accuracy`: the simulator's physics and noise and the estimator core in one process, offline \
@@ -138,9 +174,28 @@ with 2° noise) and the controller core in one loop, offline.\n\n{controller}\n\
 stamps CLOCK_MONOTONIC and writes the frame's last byte; `reckon-serial-driver` decodes it and publishes \
 `create2/sensors`; the benchmark's WaitSet wakes on the sample. Frames every 5 ms.\n\n{latency}\n\n\
 ## Supervision: restart latency and idle CPU\n\n{restart}\n\n\
-## MCAP logger\n\n`reckon-bench logger`.\n\n{logger}\n",
+## MCAP logger\n\n`reckon-bench logger`.\n\n{logger}\n\n\
+## Control-loop latency, side by side\n\n`reckon-bench loop` (Zenoh with `--features zenoh`). reckon: the real \
+serial driver, estimator and controller processes; the benchmark plays the robot on a pty, a frame every 15 ms. \
+The comparison pipelines carry the same three hops between three processes (the benchmark as source and sink, \
+two relays), each hop a message of the size of reckon's sample on it ({} / {} / {} bytes), a message every 15 ms; \
+the first 100 of each are warm-up and not counted.\n\n{pipeline}\n\n\
+## The whole stack's cost\n\n`reckon-bench cost`.\n\n{cost}\n",
                 stamp,
-                machine()
+                machine(),
+                pipeline::HOP_BYTES[0],
+                pipeline::HOP_BYTES[1],
+                pipeline::HOP_BYTES[2],
+            );
+            // The soak runs for half an hour or more: its last report is kept in docs/soak.md.
+            let soak_path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/soak.md");
+            let soak = std::fs::read_to_string(soak_path).unwrap_or_else(|_| {
+                "No soak report in docs/soak.md: run `reckon-soak --minutes 30 --report docs/soak.md`.\n".into()
+            });
+            let report = format!(
+                "{report}\n## Soak\n\n`reckon-soak --minutes 32 --seed 7 --report docs/soak.md` (not re-run by `all`; \
+the last report, copied from docs/soak.md). It ran while the machine was also building and benchmarking, so \
+its latencies are pessimistic.\n\n{soak}"
             );
             std::fs::write(&write, report)?;
             eprintln!("wrote {}", write.display());

@@ -1,0 +1,760 @@
+//! The control loop's latency, side by side with what a user would build instead.
+//!
+//! reckon: the real serial driver, estimator and controller processes; the benchmark plays the
+//! robot on a pty, stamps the moment it writes a sensor frame's last byte and the moment the
+//! Drive Direct command comes back (three hops: sensors → pose → wheel command), and, without
+//! the serial ends, publishes `create2/sensors` itself and waits for `control/wheel_speeds`.
+//!
+//! The same three hops between three processes (this one as source and sink, two relays
+//! spawned from this binary) over (a) Unix domain datagram sockets, (b) Zenoh pub/sub in peer
+//! mode on loopback (with `--features zenoh`) and (c) bare iceoryx2 events, the floor: a
+//! wake-up with no payload. Each relay blocks on its input and forwards a message of the size
+//! of the sample reckon sends on that hop.
+
+use crate::stats::{Summary, summarise};
+use anyhow::Context;
+use iceoryx2::prelude::*;
+use nix::pty::openpty;
+use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
+use reckon_ipc_types::{
+    Create2Sensors, HeadingSetpoint, Pose, WheelSpeedCommand, link_state, registry, setpoint_mode,
+};
+use reckon_kit::topic::SubscriberOptions;
+use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber, monotonic_ns};
+use reckon_serial_driver::oi::{self, DRIVER_STREAM_IDS, PacketValues};
+use std::os::fd::AsFd;
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+/// Sizes of the three hops' messages: a sensor sample, a pose, a wheel command.
+pub const HOP_BYTES: [usize; 3] = [
+    std::mem::size_of::<Create2Sensors>(),
+    std::mem::size_of::<Pose>(),
+    std::mem::size_of::<WheelSpeedCommand>(),
+];
+
+/// Time between loop iterations: the Create 2's stream period.
+const PERIOD: Duration = Duration::from_millis(15);
+
+/// A transport for the comparison relays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Transport {
+    /// Unix domain datagram sockets.
+    Uds,
+    /// Zenoh pub/sub, peer mode on loopback.
+    Zenoh,
+    /// Bare iceoryx2 events (no payload).
+    Event,
+}
+
+/// Processes killed on drop.
+struct Children(Vec<Child>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for child in &mut self.0 {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Spawned tools that subscribe to every topic and drain it on each wake-up (like `reckon
+/// echo`, without printing): the "extra subscribers" of the cost-growth figures.
+pub fn spawn_watchers(bin: &Path, prefix: &str, count: usize) -> anyhow::Result<Vec<Child>> {
+    (0..count)
+        .map(|_| {
+            Command::new(bin)
+                .arg("watch")
+                .env("RECKON_PREFIX", prefix)
+                .env("RUST_LOG", "warn")
+                .spawn()
+                .context("spawning a watcher")
+        })
+        .collect()
+}
+
+/// The body of `reckon-bench watch`: a subscriber on every topic, a WaitSet on all of them.
+pub fn watch() -> anyhow::Result<()> {
+    let prefix = Prefix::new(
+        &std::env::var("RECKON_PREFIX").unwrap_or_else(|_| reckon_kit::node::DEFAULT_PREFIX.into()),
+    )?;
+    let node = IpcNode::new(&prefix, "bench-watcher")?;
+    let sensors = TopicSubscriber::<Create2Sensors>::new(
+        &node,
+        registry::CREATE2_SENSORS,
+        SubscriberOptions::LATEST,
+    )?;
+    let dead_reckoning =
+        TopicSubscriber::<Pose>::new(&node, registry::DEAD_RECKONING, SubscriberOptions::LATEST)?;
+    let fused =
+        TopicSubscriber::<Pose>::new(&node, registry::FUSED_POSE, SubscriberOptions::LATEST)?;
+    let wheels = TopicSubscriber::<WheelSpeedCommand>::new(
+        &node,
+        registry::WHEEL_SPEEDS,
+        SubscriberOptions::LATEST,
+    )?;
+    let compass = TopicSubscriber::<reckon_ipc_types::Compass>::new(
+        &node,
+        registry::COMPASS_HEADING,
+        SubscriberOptions::LATEST,
+    )?;
+    let waitset = reckon_kit::node::waitset()?;
+    let guards = [
+        waitset.attach_notification(sensors.listener()),
+        waitset.attach_notification(dead_reckoning.listener()),
+        waitset.attach_notification(fused.listener()),
+        waitset.attach_notification(wheels.listener()),
+        waitset.attach_notification(compass.listener()),
+    ];
+    let guards: Vec<_> = guards
+        .into_iter()
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let result = waitset.wait_and_process(|_| {
+        let _ = sensors.drain(|s| {
+            std::hint::black_box(s);
+        });
+        let _ = dead_reckoning.drain(|s| {
+            std::hint::black_box(s);
+        });
+        let _ = fused.drain(|s| {
+            std::hint::black_box(s);
+        });
+        let _ = wheels.drain(|s| {
+            std::hint::black_box(s);
+        });
+        let _ = compass.drain(|s| {
+            std::hint::black_box(s);
+        });
+        CallbackProgression::Continue
+    });
+    drop(guards);
+    result.map(|_| ()).map_err(|e| anyhow::anyhow!("{e:?}"))
+}
+
+fn frame(index: u32) -> Vec<u8> {
+    let mut values = PacketValues::default();
+    for id in 7..=58u8 {
+        values.set(id, 0);
+    }
+    // The wheels turn a little every frame, as when driving slowly.
+    values.set(43, (index.wrapping_mul(3) & 0xFFFF) as i32);
+    values.set(44, (index.wrapping_mul(3) & 0xFFFF) as i32);
+    values.set(22, 16000);
+    values.set(35, 2); // OI mode: safe
+    let mut out = [0u8; 200];
+    let len = oi::encode_stream_frame(DRIVER_STREAM_IDS, &values, &mut out);
+    out[..len].to_vec()
+}
+
+/// The estimator and the controller of a stack under `prefix`.
+fn spawn_estimator_and_controller(
+    bin_dir: &Path,
+    prefix: &str,
+    run_dir: &Path,
+) -> anyhow::Result<Vec<Child>> {
+    let spawn = |name: &str, args: &[&str]| {
+        Command::new(bin_dir.join(name))
+            .args(args)
+            .env("RECKON_PREFIX", prefix)
+            .env("RUST_LOG", "warn")
+            .spawn()
+            .with_context(|| format!("starting {name} (build the workspace first)"))
+    };
+    let checkpoint = run_dir.join("odometry.checkpoint");
+    Ok(vec![
+        spawn(
+            "reckon-odometry",
+            &["--checkpoint", &checkpoint.to_string_lossy()],
+        )?,
+        spawn("reckon-heading-controller", &["--stale-pose-ms", "100"])?,
+    ])
+}
+
+fn hold_setpoint(setpoints: &mut TopicPublisher<HeadingSetpoint>) -> anyhow::Result<()> {
+    let now = monotonic_ns();
+    setpoints.publish(
+        HeadingSetpoint {
+            yaw_rad: 0.3,
+            speed_mm_s: 100.0,
+            deadline_ns: now + 1_000_000_000,
+            mode: setpoint_mode::HOLD_HEADING,
+            ..HeadingSetpoint::default()
+        },
+        now,
+    )?;
+    Ok(())
+}
+
+/// reckon's loop from the last byte of a sensor frame on the pty to the Drive Direct command
+/// written back, through the real driver, estimator and controller. `watchers` extra tools
+/// subscribe to every topic meanwhile. Returns the latencies [µs] and the CPU [% of one core]
+/// of the three services.
+pub fn reckon_serial_loop(
+    bin_dir: &Path,
+    samples: usize,
+    watchers: usize,
+) -> anyhow::Result<(Summary, f64)> {
+    let prefix_text = format!("benchloop{}_{watchers}_", std::process::id());
+    let prefix = Prefix::new(&prefix_text)?;
+    let run_dir = std::env::temp_dir().join(format!("reckon-{prefix_text}"));
+    std::fs::create_dir_all(&run_dir)?;
+    let pair = openpty(None, None)?;
+    let mut termios = tcgetattr(&pair.slave)?;
+    cfmakeraw(&mut termios);
+    tcsetattr(&pair.slave, SetArg::TCSANOW, &termios)?;
+    let slave_path = nix::unistd::ttyname(&pair.slave)?;
+    let node = IpcNode::new(&prefix, "bench")?;
+    let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT)?;
+    let mut children = Children(vec![
+        Command::new(bin_dir.join("reckon-serial-driver"))
+            .args(["--port", &slave_path.to_string_lossy()])
+            .env("RECKON_PREFIX", &prefix_text)
+            .env("RUST_LOG", "warn")
+            .spawn()
+            .context("starting reckon-serial-driver (build the workspace first)")?,
+    ]);
+    children.0.extend(spawn_estimator_and_controller(
+        bin_dir,
+        &prefix_text,
+        &run_dir,
+    )?);
+    children.0.extend(spawn_watchers(
+        &std::env::current_exe()?,
+        &prefix_text,
+        watchers,
+    )?);
+    std::thread::sleep(Duration::from_millis(800));
+    let mut buffer = [0u8; 4096];
+    let poll_read = |buffer: &mut [u8], timeout_ms: u16| -> anyhow::Result<usize> {
+        let mut fds = [nix::poll::PollFd::new(
+            pair.master.as_fd(),
+            nix::poll::PollFlags::POLLIN,
+        )];
+        if nix::poll::poll(&mut fds, timeout_ms)? == 0 {
+            return Ok(0);
+        }
+        Ok(nix::unistd::read(&pair.master, buffer)?)
+    };
+    // Drain what the driver wrote at start (Start, Safe, Stream).
+    while poll_read(&mut buffer, 50)? > 0 {}
+    let pids: Vec<u32> = children.0.iter().take(3).map(Child::id).collect();
+    let cpu_before: Vec<f64> = pids
+        .iter()
+        .filter_map(|p| reckon_kit::procfs::cpu_seconds(*p))
+        .collect();
+    let started = Instant::now();
+    let mut latencies = Vec::with_capacity(samples);
+    let warmup = 100;
+    let mut next_setpoint = Instant::now();
+    for index in 0..(samples + warmup) as u32 {
+        if Instant::now() >= next_setpoint {
+            hold_setpoint(&mut setpoints)?;
+            next_setpoint = Instant::now() + Duration::from_millis(100);
+        }
+        let bytes = frame(index + 1);
+        let (head, last) = bytes.split_at(bytes.len() - 1);
+        nix::unistd::write(&pair.master, head)?;
+        std::thread::sleep(Duration::from_micros(300));
+        let sent = monotonic_ns();
+        nix::unistd::write(&pair.master, last)?;
+        // Wait for the Drive Direct (opcode 145) the controller's command makes.
+        let deadline = Instant::now() + Duration::from_millis(50);
+        let mut seen = false;
+        while !seen && Instant::now() < deadline {
+            let n = poll_read(&mut buffer, 50)?;
+            if buffer[..n].contains(&oi::opcode::DRIVE_DIRECT) {
+                seen = true;
+                if index as usize >= warmup {
+                    latencies.push((monotonic_ns() - sent) as f64 / 1e3);
+                }
+            }
+        }
+        std::thread::sleep(PERIOD.saturating_sub(Duration::from_micros(300)));
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    let cpu_after: Vec<f64> = pids
+        .iter()
+        .filter_map(|p| reckon_kit::procfs::cpu_seconds(*p))
+        .collect();
+    let cpu = (cpu_after.iter().sum::<f64>() - cpu_before.iter().sum::<f64>()) / elapsed * 100.0;
+    drop(children);
+    drop(setpoints);
+    drop(node);
+    reckon_kit::node::remove_prefix_files(&prefix_text);
+    let _ = std::fs::remove_dir_all(&run_dir);
+    anyhow::ensure!(
+        latencies.len() > samples / 2,
+        "only {} of {samples} loops came back",
+        latencies.len()
+    );
+    Ok((summarise(&mut latencies), cpu))
+}
+
+/// reckon's three hops without the serial ends: this process publishes `create2/sensors`
+/// (as the driver would), the real estimator and controller run, and this process's WaitSet
+/// wakes on `control/wheel_speeds`.
+pub fn reckon_three_hops(
+    bin_dir: &Path,
+    samples: usize,
+    watchers: usize,
+) -> anyhow::Result<Summary> {
+    let prefix_text = format!("benchhops{}_{watchers}_", std::process::id());
+    let prefix = Prefix::new(&prefix_text)?;
+    let run_dir = std::env::temp_dir().join(format!("reckon-{prefix_text}"));
+    std::fs::create_dir_all(&run_dir)?;
+    let node = IpcNode::new(&prefix, "bench")?;
+    let mut sensors = TopicPublisher::<Create2Sensors>::new(&node, registry::CREATE2_SENSORS)?;
+    let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT)?;
+    let wheels = TopicSubscriber::<WheelSpeedCommand>::new(
+        &node,
+        registry::WHEEL_SPEEDS,
+        SubscriberOptions {
+            buffer_size: 16,
+            history: 0,
+        },
+    )?;
+    let mut children = Children(spawn_estimator_and_controller(
+        bin_dir,
+        &prefix_text,
+        &run_dir,
+    )?);
+    children.0.extend(spawn_watchers(
+        &std::env::current_exe()?,
+        &prefix_text,
+        watchers,
+    )?);
+    std::thread::sleep(Duration::from_millis(800));
+    let waitset = reckon_kit::node::waitset()?;
+    let guard = waitset
+        .attach_deadline(wheels.listener(), Duration::from_millis(50))
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut latencies = Vec::with_capacity(samples);
+    let warmup = 100;
+    let mut next_setpoint = Instant::now();
+    let mut sample = Create2Sensors {
+        link_state: link_state::UP,
+        battery_voltage_mv: 16000,
+        oi_mode: 2,
+        ..Create2Sensors::default()
+    };
+    for index in 0..(samples + warmup) as u64 {
+        if Instant::now() >= next_setpoint {
+            hold_setpoint(&mut setpoints)?;
+            next_setpoint = Instant::now() + Duration::from_millis(100);
+        }
+        let _ = wheels.drain(|_| {});
+        sample.left_encoder_counts = (index * 3) as u16;
+        sample.right_encoder_counts = (index * 3) as u16;
+        let sent = monotonic_ns();
+        sample.header.acquired_ns = sent;
+        sensors.publish(sample, sent)?;
+        let mut got = false;
+        let mut timed_out = false;
+        while !got && !timed_out {
+            waitset
+                .wait_and_process_once(|id| {
+                    if id.has_missed_deadline(&guard) {
+                        timed_out = true;
+                    }
+                    let received = monotonic_ns();
+                    let _ = wheels.drain(|_| got = true);
+                    if got && index >= warmup as u64 {
+                        latencies.push((received - sent) as f64 / 1e3);
+                    }
+                    CallbackProgression::Continue
+                })
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        }
+        std::thread::sleep(PERIOD);
+    }
+    drop(guard);
+    drop(children);
+    drop((sensors, setpoints, wheels));
+    drop(node);
+    reckon_kit::node::remove_prefix_files(&prefix_text);
+    let _ = std::fs::remove_dir_all(&run_dir);
+    anyhow::ensure!(
+        latencies.len() > samples / 2,
+        "only {} of {samples} loops came back",
+        latencies.len()
+    );
+    Ok(summarise(&mut latencies))
+}
+
+/// Where relay `hop` (1 or 2) of a run reads and writes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RelayArgs {
+    /// The transport.
+    #[arg(long, value_enum)]
+    pub transport: Transport,
+    /// Which relay: 1 (sensors → pose) or 2 (pose → wheel command).
+    #[arg(long)]
+    pub hop: usize,
+    /// A directory (sockets) or a name (iceoryx2 prefix, Zenoh key root) of the run.
+    #[arg(long)]
+    pub run: String,
+    /// Zenoh: the first TCP port of the run (source, relay 1, relay 2 listen on it, +1, +2).
+    #[arg(long, default_value_t = 0)]
+    pub port: u16,
+}
+
+fn uds_path(run: &str, hop: usize) -> PathBuf {
+    Path::new(run).join(format!("hop{hop}.sock"))
+}
+
+/// The body of `reckon-bench relay`: forward every message of hop `hop` to hop `hop + 1`.
+pub fn relay(args: &RelayArgs) -> anyhow::Result<()> {
+    let size = HOP_BYTES[args.hop];
+    match args.transport {
+        Transport::Uds => {
+            let input = uds_path(&args.run, args.hop);
+            let _ = std::fs::remove_file(&input);
+            let socket = UnixDatagram::bind(&input)?;
+            let output = uds_path(&args.run, args.hop + 1);
+            let mut buffer = vec![0u8; 4096];
+            let mut out = vec![0u8; size];
+            loop {
+                let n = socket.recv(&mut buffer)?;
+                out[..8].copy_from_slice(&buffer[..8.min(n)]);
+                // The next process may not be up yet at the very start.
+                let _ = socket.send_to(&out, &output);
+            }
+        }
+        Transport::Event => {
+            let node = NodeBuilder::new()
+                .config(&prefixed_config(&args.run)?)
+                .create::<ipc::Service>()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            let input = event(&node, args.hop)?;
+            let output = event(&node, args.hop + 1)?;
+            let listener = input
+                .listener_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            let notifier = output
+                .notifier_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            loop {
+                if let Ok(n) = listener.blocking_wait(|_| {})
+                    && n > 0
+                {
+                    let _ = notifier.notify();
+                }
+            }
+        }
+        Transport::Zenoh => zenoh_relay(args, size),
+    }
+}
+
+fn prefixed_config(prefix: &str) -> anyhow::Result<iceoryx2::config::Config> {
+    Prefix::new(prefix)?.iceoryx2_config()
+}
+
+fn event(
+    node: &Node<ipc::Service>,
+    hop: usize,
+) -> anyhow::Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
+    node.service_builder(
+        &ServiceName::new(&format!("bench/floor/hop{hop}"))
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?,
+    )
+    .event()
+    .open_or_create()
+    .map_err(|e| anyhow::anyhow!("{e:?}"))
+}
+
+#[cfg(feature = "zenoh")]
+fn zenoh_session(port: u16, listen: u16, connect: &[u16]) -> anyhow::Result<zenoh::Session> {
+    use zenoh::Wait;
+    let mut config = zenoh::Config::default();
+    let set = |config: &mut zenoh::Config, key: &str, value: String| {
+        config
+            .insert_json5(key, &value)
+            .map_err(|e| anyhow::anyhow!("zenoh config {key}: {e}"))
+    };
+    set(&mut config, "mode", "\"peer\"".into())?;
+    set(
+        &mut config,
+        "listen/endpoints",
+        format!("[\"tcp/127.0.0.1:{}\"]", port + listen),
+    )?;
+    let connect: Vec<String> = connect
+        .iter()
+        .map(|c| format!("\"tcp/127.0.0.1:{}\"", port + c))
+        .collect();
+    set(
+        &mut config,
+        "connect/endpoints",
+        format!("[{}]", connect.join(",")),
+    )?;
+    // Loopback only: no multicast scouting on the machine's network.
+    set(&mut config, "scouting/multicast/enabled", "false".into())?;
+    zenoh::open(config)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh open: {e}"))
+}
+
+#[cfg(feature = "zenoh")]
+fn zenoh_relay(args: &RelayArgs, size: usize) -> anyhow::Result<()> {
+    use zenoh::Wait;
+    let connect: Vec<u16> = (0..args.hop as u16).collect();
+    let session = zenoh_session(args.port, args.hop as u16, &connect)?;
+    let subscriber = session
+        .declare_subscriber(format!("{}/hop{}", args.run, args.hop))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let publisher = session
+        .declare_publisher(format!("{}/hop{}", args.run, args.hop + 1))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut out = vec![0u8; size];
+    while let Ok(sample) = subscriber.recv() {
+        let bytes = sample.payload().to_bytes();
+        out[..8].copy_from_slice(&bytes[..8.min(bytes.len())]);
+        publisher
+            .put(out.clone())
+            .wait()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "zenoh"))]
+fn zenoh_relay(_: &RelayArgs, _: usize) -> anyhow::Result<()> {
+    anyhow::bail!("built without Zenoh: rebuild with `--features zenoh`")
+}
+
+/// Whether this build has the Zenoh comparison.
+pub const HAS_ZENOH: bool = cfg!(feature = "zenoh");
+
+/// The three hops over `transport`: this process sends hop 0 and receives hop 3 [µs].
+pub fn three_hops(transport: Transport, samples: usize) -> anyhow::Result<Summary> {
+    let run_name = format!("benchrelay{}_{:?}_", std::process::id(), transport).to_lowercase();
+    let run_dir = std::env::temp_dir().join(&run_name);
+    std::fs::create_dir_all(&run_dir)?;
+    let run = match transport {
+        Transport::Uds => run_dir.display().to_string(),
+        _ => run_name.clone(),
+    };
+    // Zenoh ports: a block of three from the pid, away from the well-known 7447.
+    let port = 20_000 + (std::process::id() % 10_000) as u16 * 3;
+    let exe = std::env::current_exe()?;
+    let spawn = |hop: usize| {
+        Command::new(&exe)
+            .args(["relay", "--transport"])
+            .arg(format!("{transport:?}").to_lowercase())
+            .args(["--hop", &hop.to_string(), "--run", &run])
+            .args(["--port", &port.to_string()])
+            .env("RUST_LOG", "warn")
+            .spawn()
+            .context("spawning a relay")
+    };
+    let mut latencies = Vec::with_capacity(samples);
+    let warmup = 100;
+    let result = (|| -> anyhow::Result<()> {
+        match transport {
+            Transport::Uds => {
+                let sink = run_dir.join("hop3.sock");
+                let socket = UnixDatagram::bind(&sink)?;
+                socket.set_read_timeout(Some(Duration::from_millis(100)))?;
+                let _children = Children(vec![spawn(1)?, spawn(2)?]);
+                std::thread::sleep(Duration::from_millis(300));
+                let mut message = vec![0u8; HOP_BYTES[0]];
+                let mut buffer = [0u8; 4096];
+                let first = run_dir.join("hop1.sock");
+                for index in 0..(samples + warmup) as u64 {
+                    message[..8].copy_from_slice(&index.to_le_bytes());
+                    let sent = monotonic_ns();
+                    socket.send_to(&message, &first)?;
+                    while let Ok(n) = socket.recv(&mut buffer) {
+                        if n >= 8 && buffer[..8] == index.to_le_bytes() {
+                            if index >= warmup as u64 {
+                                latencies.push((monotonic_ns() - sent) as f64 / 1e3);
+                            }
+                            break;
+                        }
+                    }
+                    std::thread::sleep(PERIOD);
+                }
+            }
+            Transport::Event => {
+                let node = NodeBuilder::new()
+                    .config(&prefixed_config(&run)?)
+                    .create::<ipc::Service>()
+                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                let first = event(&node, 1)?;
+                let last = event(&node, 3)?;
+                let notifier = first
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                let listener = last
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                let _children = Children(vec![spawn(1)?, spawn(2)?]);
+                std::thread::sleep(Duration::from_millis(500));
+                for index in 0..(samples + warmup) as u64 {
+                    let sent = monotonic_ns();
+                    notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                    if let Ok(n) = listener.timed_wait(|_| {}, Duration::from_millis(100))
+                        && n > 0
+                        && index >= warmup as u64
+                    {
+                        latencies.push((monotonic_ns() - sent) as f64 / 1e3);
+                    }
+                    std::thread::sleep(PERIOD);
+                }
+                drop((notifier, listener, first, last, node));
+                reckon_kit::node::remove_prefix_files(&run);
+            }
+            Transport::Zenoh => zenoh_source(&run, port, samples, warmup, &spawn, &mut latencies)?,
+        }
+        Ok(())
+    })();
+    let _ = std::fs::remove_dir_all(&run_dir);
+    result?;
+    anyhow::ensure!(
+        latencies.len() > samples / 2,
+        "only {} of {samples} messages came back",
+        latencies.len()
+    );
+    Ok(summarise(&mut latencies))
+}
+
+#[cfg(feature = "zenoh")]
+fn zenoh_source(
+    run: &str,
+    port: u16,
+    samples: usize,
+    warmup: usize,
+    spawn: &dyn Fn(usize) -> anyhow::Result<Child>,
+    latencies: &mut Vec<f64>,
+) -> anyhow::Result<()> {
+    use zenoh::Wait;
+    let session = zenoh_session(port, 0, &[])?;
+    let publisher = session
+        .declare_publisher(format!("{run}/hop1"))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let subscriber = session
+        .declare_subscriber(format!("{run}/hop3"))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _children = Children(vec![spawn(1)?, spawn(2)?]);
+    // Until the routes are up, messages go nowhere: wait for the first to come back.
+    let mut message = vec![0u8; HOP_BYTES[0]];
+    let ready = Instant::now();
+    loop {
+        anyhow::ensure!(
+            ready.elapsed() < Duration::from_secs(20),
+            "the Zenoh relays did not connect"
+        );
+        message[..8].copy_from_slice(&u64::MAX.to_le_bytes());
+        publisher
+            .put(message.clone())
+            .wait()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if let Ok(Some(_)) = subscriber.recv_timeout(Duration::from_millis(200)) {
+            break;
+        }
+    }
+    while let Ok(Some(_)) = subscriber.recv_timeout(Duration::from_millis(100)) {}
+    for index in 0..(samples + warmup) as u64 {
+        message[..8].copy_from_slice(&index.to_le_bytes());
+        let sent = monotonic_ns();
+        publisher
+            .put(message.clone())
+            .wait()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        while let Ok(Some(sample)) = subscriber.recv_timeout(Duration::from_millis(100)) {
+            let bytes = sample.payload().to_bytes();
+            if bytes.len() >= 8 && bytes[..8] == index.to_le_bytes() {
+                if index as usize >= warmup {
+                    latencies.push((monotonic_ns() - sent) as f64 / 1e3);
+                }
+                break;
+            }
+        }
+        std::thread::sleep(PERIOD);
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "zenoh"))]
+fn zenoh_source(
+    _: &str,
+    _: u16,
+    _: usize,
+    _: usize,
+    _: &dyn Fn(usize) -> anyhow::Result<Child>,
+    _: &mut Vec<f64>,
+) -> anyhow::Result<()> {
+    anyhow::bail!("built without Zenoh: rebuild with `--features zenoh`")
+}
+
+fn ratio(a: f64, b: f64) -> String {
+    format!("{:.2}×", a / b)
+}
+
+/// The Markdown section of the loop-latency comparison.
+pub fn loop_report(bin_dir: &Path, samples: usize) -> anyhow::Result<String> {
+    eprintln!("  reckon: serial to serial through the driver, estimator and controller");
+    let (serial_loop, services_cpu) = reckon_serial_loop(bin_dir, samples, 0)?;
+    eprintln!("  reckon: three hops without the serial ends");
+    let reckon = reckon_three_hops(bin_dir, samples, 0)?;
+    eprintln!("  Unix domain sockets");
+    let uds = three_hops(Transport::Uds, samples)?;
+    let zenoh = if HAS_ZENOH {
+        eprintln!("  Zenoh");
+        Some(three_hops(Transport::Zenoh, samples)?)
+    } else {
+        None
+    };
+    eprintln!("  bare iceoryx2 events");
+    let floor = three_hops(Transport::Event, samples)?;
+    let header = "| pipeline (three hops: sensors → pose → wheel command) | n | median | p99 | p99.9 | max |\n|---|---|---|---|---|---|";
+    let zenoh_row = match &zenoh {
+        Some(z) => z.row("(b) Zenoh pub/sub, peer mode, TCP on loopback", "µs"),
+        None => "| (b) Zenoh: not in this build (`--features zenoh`) | | | | | |".into(),
+    };
+    let vs = |other: &Summary, name: &str| {
+        format!(
+            "| reckon ÷ {name} | {} | {} | {} |",
+            ratio(reckon.median, other.median),
+            ratio(reckon.p99, other.p99),
+            ratio(reckon.p999, other.p999)
+        )
+    };
+    let zenoh_ratio = zenoh
+        .as_ref()
+        .map(|z| vs(z, "(b) Zenoh"))
+        .unwrap_or_else(|| "| reckon ÷ (b) Zenoh | not measured | | |".into());
+    Ok(format!(
+        "{header}\n{}\n{}\n{}\n{zenoh_row}\n{}\n\n\
+| ratio (below 1 = reckon faster) | median | p99 | p99.9 |\n|---|---|---|---|\n{}\n{zenoh_ratio}\n{}\n\n\
+Per hop: reckon {:.1} µs median, the iceoryx2 event floor {:.1} µs (target: within 1.5×; \
+reckon's hop also carries the sample through shared memory and runs the estimator or the controller). \
+The driver, estimator and controller used {services_cpu:.2} % of one core together during the serial loop \
+(a frame every 15 ms).",
+        serial_loop.row(
+            "reckon, serial to serial: frame's last byte on the pty → Drive Direct back on the pty (real driver, estimator, controller)",
+            "µs"
+        ),
+        reckon.row(
+            "reckon, three hops: `create2/sensors` published → `control/wheel_speeds` received (real estimator and controller)",
+            "µs"
+        ),
+        uds.row("(a) Unix domain datagram sockets, blocking relays", "µs"),
+        floor.row("(c) bare iceoryx2 events, blocking listeners (floor, no payload)", "µs"),
+        vs(&uds, "(a) UDS"),
+        vs(&floor, "(c) iceoryx2 events"),
+        reckon.median / 3.0,
+        floor.median / 3.0,
+    ))
+}
