@@ -43,12 +43,14 @@ fn a_recorded_run_replays_bit_identically_and_republishes() {
     );
 
     // Republished under another prefix, the recording feeds that stack's tools.
-    let other = Harness::new("replay_target", Duration::from_secs(60));
+    let other = Harness::new("replay_target", Duration::from_secs(90));
     let mut publish = other.command("reckon");
     publish
         .arg("replay")
         .args(&files)
         .args(["--publish", "--rate", "2"]);
+    let replay_log = other.dir.join("replay.log");
+    publish.stderr(std::fs::File::create(&replay_log).unwrap());
     let replaying = other.spawn(publish);
     let (ok, stdout, stderr) = other.reckon(&[
         "echo",
@@ -56,10 +58,15 @@ fn a_recorded_run_replays_bit_identically_and_republishes() {
         "--count",
         "3",
         "--json",
+        // The replay first reads the whole recording: on a loaded machine that takes a while.
         "--timeout-s",
-        "10",
+        "30",
     ]);
-    assert!(ok, "{stdout}{stderr}");
+    assert!(
+        ok,
+        "{stdout}{stderr}; the replay said: {}",
+        std::fs::read_to_string(&replay_log).unwrap_or_default()
+    );
     assert_eq!(stdout.lines().count(), 3, "{stdout}");
     let status = other.wait_exit(replaying, Duration::from_secs(30));
     assert!(

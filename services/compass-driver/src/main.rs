@@ -75,6 +75,8 @@ const RETRY_MAX_MS: u64 = 1000;
 const MAX_READ_FAILURES: u32 = 3;
 /// Periods without new data after which the device counts as stuck.
 const STUCK_AFTER_PERIODS: u64 = 5;
+/// Poll again this soon when the data is not ready yet [ns].
+const NOT_READY_RETRY_NS: u64 = 500_000;
 /// A repeated error is logged again after this long.
 const REPEAT_LOG_NS: u64 = 10_000_000_000;
 
@@ -177,8 +179,10 @@ where
                     }
                     publisher.publish(sample, now)?;
                     last_sample = sample;
-                    // The next measurement is one period after this one; look a little early.
-                    next_poll_ns = now + period_ns - period_ns / 8;
+                    // The next measurement is one period after this one: look a little early
+                    // (the data became ready at most one retry before now), then retry soon,
+                    // so most samples take one or two status reads.
+                    next_poll_ns = now + period_ns - period_ns / 32;
                 }
                 Ok(None) => {
                     if now - last_data_ns > STUCK_AFTER_PERIODS * period_ns {
@@ -193,7 +197,7 @@ where
                         driver = None;
                         next_attempt_ns = now;
                     } else {
-                        next_poll_ns = now + 1_000_000;
+                        next_poll_ns = now + NOT_READY_RETRY_NS;
                     }
                 }
                 Err(error) => {

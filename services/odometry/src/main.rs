@@ -174,9 +174,10 @@ fn run(args: &Args) -> anyhow::Result<()> {
                     };
                     last_input_ns = sample.header.acquired_ns;
                     let acquired = sample.header.acquired_ns;
-                    if let Err(error) = dead_reckoning
-                        .publish(estimates.dead_reckoning, acquired)
-                        .and_then(|_| fused.publish(estimates.fused, acquired))
+                    // The fused pose first: the controller waits on it.
+                    if let Err(error) = fused
+                        .publish(estimates.fused, acquired)
+                        .and_then(|_| dead_reckoning.publish(estimates.dead_reckoning, acquired))
                     {
                         failure = Some(error);
                         return;

@@ -170,10 +170,13 @@ fn publish(prefix: &Prefix, args: &ReplayArgs) -> anyhow::Result<()> {
             args.topic.iter().any(|t| t == topic.name)
         }
     };
-    let messages: Vec<_> = read_messages(&args.files)?
+    let mut messages: Vec<_> = read_messages(&args.files)?
         .into_iter()
         .filter(|(topic, _, _)| wanted(topic))
         .collect();
+    // The logger writes each topic's batch in turn, so a file is not in time order (and a
+    // restarted logger's files overlap): republish in log-time order.
+    messages.sort_by_key(|(_, log_ns, _)| *log_ns);
     let (Some(first), Some(last)) = (messages.first(), messages.last()) else {
         bail!("nothing to republish in the recording");
     };
@@ -201,7 +204,7 @@ fn publish(prefix: &Prefix, args: &ReplayArgs) -> anyhow::Result<()> {
         if stop.is_set() {
             bail!("interrupted after {index} messages");
         }
-        let due_ns = start_ns + ((log_ns - first_ns) as f64 / args.rate) as u64;
+        let due_ns = start_ns + (log_ns.saturating_sub(first_ns) as f64 / args.rate) as u64;
         let now = monotonic_ns();
         if due_ns > now {
             std::thread::sleep(Duration::from_nanos(due_ns - now));
