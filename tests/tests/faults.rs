@@ -6,6 +6,7 @@
 //! --test faults -- --nocapture` (a comma-separated list of name fragments).
 
 use reckon_tests::scenario;
+use std::io::Write;
 use std::sync::{Arc, Mutex};
 
 #[test]
@@ -53,7 +54,9 @@ fn every_fault_scenario_holds_its_expectations() {
     let mut outcomes = outcomes.lock().unwrap().clone();
     outcomes.sort_by(|a, b| a.name.cmp(&b.name));
     let table = scenario::table(&outcomes);
-    eprintln!("\n{table}");
+    // Straight to stderr, past the test harness's capture: the table is the suite's report,
+    // wanted in the log of a passing run too.
+    let _ = writeln!(std::io::stderr(), "\n{table}");
     let failed: Vec<&str> = outcomes
         .iter()
         .filter(|o| !o.passed())
