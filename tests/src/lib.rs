@@ -230,18 +230,39 @@ impl Harness {
 
     /// The MCAP files the shipped stack's logger wrote (`/tmp/reckon-<prefix>/mcap`), sorted.
     pub fn recordings(&self) -> Vec<String> {
-        let dir = format!("/tmp/reckon-{}/mcap", self.prefix);
-        let mut files: Vec<String> = std::fs::read_dir(&dir)
-            .map(|entries| {
-                entries
-                    .flatten()
-                    .map(|e| e.path().display().to_string())
-                    .filter(|p| p.ends_with(".mcap"))
-                    .collect()
-            })
-            .unwrap_or_default();
-        files.sort();
-        files
+        mcap_files(
+            Path::new(&format!("/tmp/reckon-{}/mcap", self.prefix)),
+            false,
+        )
+    }
+
+    /// `reckon log check --json FILES…`: what the union of `files` misses.
+    pub fn log_check(&self, files: &[String]) -> Result<LogCheck, String> {
+        let mut args = vec!["log", "check", "--json"];
+        args.extend(files.iter().map(String::as_str));
+        let (_, stdout, stderr) = self.reckon(&args);
+        let report: serde_json::Value = serde_json::from_str(stdout.trim())
+            .map_err(|_| format!("reckon log check: {}", stderr.trim()))?;
+        let gaps = report["gaps"].as_array().cloned().unwrap_or_default();
+        let size = |g: &serde_json::Value| {
+            g["last_missing"].as_u64().unwrap_or(0) - g["first_missing"].as_u64().unwrap_or(0) + 1
+        };
+        let recorded = |g: &&serde_json::Value| g["recorded"] == true;
+        Ok(LogCheck {
+            samples: report["samples"].as_u64().unwrap_or(0),
+            missing: gaps.iter().map(size).sum(),
+            recorded: gaps.iter().filter(recorded).map(size).sum(),
+            unexplained: gaps
+                .iter()
+                .filter(|g| !recorded(g))
+                .map(|g| {
+                    format!(
+                        "{} {}..{}",
+                        g["topic"], g["first_missing"], g["last_missing"]
+                    )
+                })
+                .collect(),
+        })
     }
 
     /// Writes a file into this test's dir and returns its path.
@@ -326,6 +347,35 @@ fn shm_files(prefix: &str) -> Vec<String> {
         .iter()
         .map(|p| p.display().to_string())
         .collect()
+}
+
+/// The MCAP files of `dir`, sorted: finished ones, and with `with_active` the `.mcap.active`
+/// ones too (a logger that crashed or could not finish them).
+pub fn mcap_files(dir: &Path, with_active: bool) -> Vec<String> {
+    let mut files: Vec<String> = std::fs::read_dir(dir)
+        .map(|entries| {
+            entries
+                .flatten()
+                .map(|e| e.path().display().to_string())
+                .filter(|p| p.ends_with(".mcap") || (with_active && p.ends_with(".mcap.active")))
+                .collect()
+        })
+        .unwrap_or_default();
+    files.sort();
+    files
+}
+
+/// What `reckon log check` found in a set of recordings.
+#[derive(Debug, Clone, Default)]
+pub struct LogCheck {
+    /// Samples in the union.
+    pub samples: u64,
+    /// Samples missing in all.
+    pub missing: u64,
+    /// Of them, recorded by the logger as lost.
+    pub recorded: u64,
+    /// The gaps the logger did not record: "topic first..last".
+    pub unexplained: Vec<String>,
 }
 
 /// Removes every file of `prefix` from `/dev/shm` and iceoryx2's root folder.

@@ -7,8 +7,9 @@
 //! ```toml
 //! fault = "SIGKILL of the estimator while driving"      # the table's FAULT column
 //! expect = "robot stops or estimator back in time; pose continues within 1 cm; log complete"
+//! small_fs_kib = 192                                   # a tmpfs at {scenario_dir}/small-fs
 //! [config.services.logger]                             # merged over config/sim.toml
-//! file_size_limit_mb = 1
+//! args = ["--dir", "{scenario_dir}/small-fs"]
 //! [drive]                                              # a heading held while driving
 //! heading_deg = 0.0
 //! speed_mm_s = 200.0
@@ -27,7 +28,11 @@
 //! failed = ["heading-controller"]      # marked failed, escalated, the robot stopped
 //! log_loss = "none"                    # none | recorded (loss the logger recorded) | any
 //! counters = ["bad_frames"]            # counters that must grow (see `Counter`)
-//! output_contains = ["File too large"] # in the services' output (through reckond)
+//! output_contains = ["No space left"]  # in the services' output (through reckond)
+//! truth_error_max_m = 0.05             # fused pose vs the simulator's truth at the end
+//! link_lost = true                     # the serial link went down and came back
+//! kept = ["serial-driver"]             # not restarted (same pid)
+//! log_min_samples = 1000               # the log holds at least this many samples
 //! ```
 //!
 //! Every scenario also checks that no process panicked and, unless `failed` is given, that
@@ -310,13 +315,23 @@ const AT_REST_MM_S: f64 = 10.0;
 
 #[derive(Default)]
 struct Timeline {
-    truth: Vec<(u64, SimTruth)>,
+    truth: Vec<SimTruth>,
     fused: Vec<Pose>,
     events: Vec<(u64, DaemonEvent)>,
     sensors: Option<Create2Sensors>,
     link_went_down: bool,
     first_fused: Option<Pose>,
     first_sensors: Option<Create2Sensors>,
+}
+
+impl Timeline {
+    /// The truth sample acquired nearest to `ns`.
+    fn truth_at(&self, ns: u64) -> Option<SimTruth> {
+        self.truth
+            .iter()
+            .min_by_key(|t| t.header.acquired_ns.abs_diff(ns))
+            .copied()
+    }
 }
 
 struct Streams {
@@ -328,8 +343,7 @@ struct Streams {
 
 impl Streams {
     fn drain(&self, timeline: &mut Timeline) {
-        let now = reckon_kit::monotonic_ns();
-        let _ = self.truth.drain(|t| timeline.truth.push((now, *t)));
+        let _ = self.truth.drain(|t| timeline.truth.push(*t));
         let _ = self.fused.drain(|p| {
             timeline.first_fused.get_or_insert(*p);
             timeline.fused.push(*p)
@@ -656,7 +670,6 @@ fn execute(harness: &Harness, scenario: &Scenario, outcome: &mut Outcome) -> any
     judge_restarts(
         scenario,
         &timeline,
-        &taken,
         &pids_before,
         &pids_after,
         &status,
@@ -790,7 +803,6 @@ fn ready_after<'a>(
 fn judge_restarts(
     scenario: &Scenario,
     timeline: &Timeline,
-    taken: &[(String, u64)],
     before: &BTreeMap<String, u64>,
     after: &BTreeMap<String, u64>,
     status: &Option<serde_json::Value>,
@@ -846,7 +858,7 @@ fn judge_restarts(
         if !escalated {
             outcome.failures.push("no escalation event".into());
         }
-        let last = timeline.truth.last().map(|(_, t)| *t).unwrap_or_default();
+        let last = timeline.truth.last().copied().unwrap_or_default();
         let moving = last.left_speed_mm_s.abs().max(last.right_speed_mm_s.abs());
         if moving > AT_REST_MM_S {
             outcome.failures.push(format!(
@@ -869,7 +881,6 @@ fn judge_restarts(
                 .push(format!("not running at the end: {down:?}"));
         }
     }
-    let _ = taken;
 }
 
 fn judge_stops(
@@ -887,11 +898,11 @@ fn judge_stops(
         }
         let back_ns = ready_after(timeline, service, *gone_ns).map(|(t, _)| t);
         let absent_ms = back_ns.map_or(f64::INFINITY, |b| (b - gone_ns) as f64 / 1e6);
-        let stopped = timeline.truth.iter().find(|(seen, t)| {
-            *seen >= *gone_ns
+        let stopped = timeline.truth.iter().find(|t| {
+            t.header.published_ns >= *gone_ns
                 && t.left_speed_mm_s.abs().max(t.right_speed_mm_s.abs()) < AT_REST_MM_S
         });
-        let stop_ms = stopped.map(|(seen, _)| (seen - gone_ns) as f64 / 1e6);
+        let stop_ms = stopped.map(|t| (t.header.published_ns - gone_ns) as f64 / 1e6);
         match stop_ms {
             Some(ms) if ms <= absent_ms => {
                 outcome.figures.push(format!("robot stopped {ms:.0} ms after {service} went"));
@@ -920,16 +931,8 @@ fn judge_pose(
     let Some(limit_m) = scenario.check.pose_continuous_m else {
         return;
     };
-    let truth_at = |ns: u64| {
-        timeline
-            .truth
-            .iter()
-            .min_by_key(|(_, t)| t.header.acquired_ns.abs_diff(ns))
-            .map(|(_, t)| *t)
-    };
     let mut worst: Option<f64> = None;
-    for (service, gone_ns) in taken.iter().filter(|(s, _)| s == "odometry") {
-        let _ = service;
+    for (_, gone_ns) in taken.iter().filter(|(s, _)| s == "odometry") {
         let before = timeline
             .fused
             .iter()
@@ -946,8 +949,8 @@ fn judge_pose(
             continue;
         };
         let (Some(ta), Some(tb)) = (
-            truth_at(a.header.acquired_ns),
-            truth_at(b.header.acquired_ns),
+            timeline.truth_at(a.header.acquired_ns),
+            timeline.truth_at(b.header.acquired_ns),
         ) else {
             outcome.failures.push("no simulator truth".into());
             continue;
@@ -994,14 +997,9 @@ fn judge_counters(scenario: &Scenario, timeline: &Timeline, outcome: &mut Outcom
     }
     if let Some(limit_m) = scenario.check.truth_error_max_m {
         let last = timeline.fused.iter().rev().find(|p| p.valid == 1);
-        let truth = last.and_then(|p| {
-            timeline
-                .truth
-                .iter()
-                .min_by_key(|(_, t)| t.header.acquired_ns.abs_diff(p.header.acquired_ns))
-        });
+        let truth = last.and_then(|p| timeline.truth_at(p.header.acquired_ns));
         match (last, truth) {
-            (Some(p), Some((_, t))) => {
+            (Some(p), Some(t)) => {
                 let error = ((p.x_m - t.x_m).powi(2) + (p.y_m - t.y_m).powi(2)).sqrt();
                 outcome.figures.push(format!(
                     "{:.1} mm from the truth after {:.2} m",
@@ -1056,70 +1054,41 @@ fn judge_counters(scenario: &Scenario, timeline: &Timeline, outcome: &mut Outcom
 
 fn judge_log(harness: &Harness, scenario: &Scenario, outcome: &mut Outcome) {
     let dir = match scenario.small_fs_kib {
-        Some(_) => harness.dir.join("small-fs").display().to_string(),
-        None => format!("/tmp/reckon-{}/mcap", harness.prefix),
+        Some(_) => harness.dir.join("small-fs"),
+        None => PathBuf::from(format!("/tmp/reckon-{}/mcap", harness.prefix)),
     };
-    let mut files: Vec<String> = std::fs::read_dir(&dir)
-        .map(|entries| {
-            entries
-                .flatten()
-                .map(|e| e.path().display().to_string())
-                .filter(|p| p.contains(".mcap"))
-                .collect()
-        })
-        .unwrap_or_default();
-    files.sort();
+    let files = crate::mcap_files(&dir, true);
     if files.is_empty() {
-        outcome.failures.push(format!("no log file in {dir}"));
-        return;
-    }
-    let mut args = vec!["log", "check", "--json"];
-    args.extend(files.iter().map(String::as_str));
-    let (_, stdout, stderr) = harness.reckon(&args);
-    let Ok(report) = serde_json::from_str::<serde_json::Value>(stdout.trim()) else {
         outcome
             .failures
-            .push(format!("reckon log check: {}", stderr.trim()));
+            .push(format!("no log file in {}", dir.display()));
         return;
+    }
+    let log = match harness.log_check(&files) {
+        Ok(log) => log,
+        Err(error) => {
+            outcome.failures.push(error);
+            return;
+        }
     };
-    let gaps = report["gaps"].as_array().cloned().unwrap_or_default();
-    let size = |g: &serde_json::Value| {
-        g["last_missing"].as_u64().unwrap_or(0) - g["first_missing"].as_u64().unwrap_or(0) + 1
-    };
-    let missing: u64 = gaps.iter().map(size).sum();
-    let unexplained: Vec<String> = gaps
-        .iter()
-        .filter(|g| g["recorded"] != true)
-        .map(|g| {
-            format!(
-                "{} {}..{}",
-                g["topic"], g["first_missing"], g["last_missing"]
-            )
-        })
-        .collect();
     outcome.figures.push(format!(
         "log {} samples, {} missing ({} recorded)",
-        report["samples"],
-        missing,
-        missing
-            - gaps
-                .iter()
-                .filter(|g| g["recorded"] != true)
-                .map(size)
-                .sum::<u64>()
+        log.samples, log.missing, log.recorded
     ));
-    if report["samples"].as_u64().unwrap_or(0) < scenario.check.log_min_samples {
+    if log.samples < scenario.check.log_min_samples {
         outcome.failures.push(format!(
             "the log holds {} samples, fewer than {}",
-            report["samples"], scenario.check.log_min_samples
+            log.samples, scenario.check.log_min_samples
         ));
     }
     match scenario.check.log_loss {
-        LogLoss::None if missing > 0 => outcome
-            .failures
-            .push(format!("log has sequence gaps: {gaps:?}")),
-        LogLoss::Recorded if !unexplained.is_empty() => outcome.failures.push(format!(
-            "log gaps the logger did not record: {unexplained:?}"
+        LogLoss::None if log.missing > 0 => outcome.failures.push(format!(
+            "log has sequence gaps: {} missing, unrecorded: {:?}",
+            log.missing, log.unexplained
+        )),
+        LogLoss::Recorded if !log.unexplained.is_empty() => outcome.failures.push(format!(
+            "log gaps the logger did not record: {:?}",
+            log.unexplained
         )),
         _ => {}
     }

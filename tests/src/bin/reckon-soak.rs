@@ -214,7 +214,9 @@ fn main() -> anyhow::Result<()> {
             } else {
                 // E.g. the service was restarting at that moment.
                 *refused.entry(kind).or_default() += 1;
-                tracing_free_note(&stderr);
+                if let Some(line) = stderr.lines().next() {
+                    eprintln!("soak: fault refused: {line}");
+                }
             }
             let gap = rng.range(args.min_gap_ms as f64, args.max_gap_ms as f64);
             next_fault = Instant::now() + Duration::from_millis(gap as u64);
@@ -249,26 +251,11 @@ fn main() -> anyhow::Result<()> {
     let (ok, _, stderr) = harness.reckon(&["down"]);
     anyhow::ensure!(ok, "reckon down: {stderr}");
     harness.wait_exit(daemon, Duration::from_secs(30));
-    let files: Vec<String> = std::fs::read_dir(format!("/tmp/reckon-{}/mcap", harness.prefix))?
-        .flatten()
-        .map(|e| e.path().display().to_string())
-        .filter(|p| p.contains(".mcap"))
-        .collect();
-    let mut check_args = vec!["log", "check", "--json"];
-    check_args.extend(files.iter().map(String::as_str));
-    let (_, stdout, stderr) = harness.reckon(&check_args);
-    let log: serde_json::Value = serde_json::from_str(stdout.trim())
-        .map_err(|_| anyhow::anyhow!("reckon log check: {stderr}"))?;
-    let gaps = log["gaps"].as_array().cloned().unwrap_or_default();
-    let size = |g: &serde_json::Value| {
-        g["last_missing"].as_u64().unwrap_or(0) - g["first_missing"].as_u64().unwrap_or(0) + 1
-    };
-    let lost: u64 = gaps.iter().map(size).sum();
-    let lost_recorded: u64 = gaps
-        .iter()
-        .filter(|g| g["recorded"] == true)
-        .map(size)
-        .sum();
+    let files = reckon_tests::mcap_files(
+        std::path::Path::new(&format!("/tmp/reckon-{}/mcap", harness.prefix)),
+        true,
+    );
+    let log = harness.log_check(&files).map_err(anyhow::Error::msg)?;
     let panics = std::fs::read_to_string(&output)
         .unwrap_or_default()
         .lines()
@@ -298,8 +285,8 @@ fn main() -> anyhow::Result<()> {
     ));
     report.push_str(&format!("| services marked failed | {failed_events} |\n"));
     report.push_str(&format!(
-        "| samples logged / lost (recorded as lost by the logger) | {} / {lost} ({lost_recorded}) |\n",
-        log["samples"]
+        "| samples logged / lost (recorded as lost by the logger) | {} / {} ({}) |\n",
+        log.samples, log.missing, log.recorded
     ));
     report.push_str(&format!(
         "| longest stop of the robot | {:.2} s |\n",
@@ -352,10 +339,4 @@ fn main() -> anyhow::Result<()> {
         "the stack did not survive every fault"
     );
     Ok(())
-}
-
-fn tracing_free_note(stderr: &str) {
-    if let Some(line) = stderr.lines().next() {
-        eprintln!("soak: fault refused: {line}");
-    }
 }

@@ -71,21 +71,7 @@ struct Daemon {
 
 impl Drop for Daemon {
     fn drop(&mut self) {
-        let _ = nix::sys::signal::kill(
-            nix::unistd::Pid::from_raw(self.child.id() as i32),
-            nix::sys::signal::Signal::SIGTERM,
-        );
-        let start = Instant::now();
-        while start.elapsed() < Duration::from_secs(8) {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        reckon_kit::node::remove_prefix_files(&self.prefix);
-        let _ = std::fs::remove_dir_all(format!("/tmp/reckon-{}", self.prefix));
+        crate::daemon::stop_daemon(&mut self.child, &self.prefix, Duration::from_secs(8));
     }
 }
 
@@ -321,11 +307,13 @@ driving a square at 150 mm/s, the Create 2 streaming at 66.7 Hz and the compass 
 Target: under 3 % of one core in total.\n\n\
 ### Cost growth with tools watching\n\n\
 Extra `reckon-bench watch` processes, each subscribed to every sensor, pose and command topic \
-and draining on each wake-up. Loop latency is the three-hop figure above; CPU over {:.0} s.\n\n{}\n\n\
+and draining on each wake-up. Loop latency: the three-hop measurement of the section above (sensors published \
+→ wheel command received), {} loops per row; CPU over {:.0} s.\n\n{}\n\n\
 ### Logger at 10× the normal rate\n\n\
 This process publishes sensors, both poses, truth and wheel commands at 66.7 Hz and at 667 Hz into a \
 real `reckon-logger` for {:.0} s; missing = sequence gaps over its files (`reckon log check`).\n\n{}",
         rows.join("\n"),
+        samples / 2,
         seconds / 2.0,
         growth.join("\n"),
         seconds / 2.0,

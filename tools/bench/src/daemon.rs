@@ -18,24 +18,30 @@ struct Stack {
     dir: std::path::PathBuf,
 }
 
+/// Stops a `reckond` the benchmarks started (SIGTERM, SIGKILL after `grace`) and removes its
+/// prefix's shared memory and its run dir.
+pub fn stop_daemon(child: &mut std::process::Child, prefix: &str, grace: Duration) {
+    let _ = nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    );
+    let start = Instant::now();
+    while start.elapsed() < grace {
+        if let Ok(Some(_)) = child.try_wait() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    reckon_kit::node::remove_prefix_files(prefix);
+    let _ = std::fs::remove_dir_all(format!("/tmp/reckon-{prefix}"));
+}
+
 impl Drop for Stack {
     fn drop(&mut self) {
-        let _ = nix::sys::signal::kill(
-            nix::unistd::Pid::from_raw(self.child.id() as i32),
-            nix::sys::signal::Signal::SIGTERM,
-        );
-        let start = Instant::now();
-        while start.elapsed() < Duration::from_secs(5) {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        reckon_kit::node::remove_prefix_files(&self.prefix);
+        stop_daemon(&mut self.child, &self.prefix, Duration::from_secs(5));
         let _ = std::fs::remove_dir_all(&self.dir);
-        let _ = std::fs::remove_dir_all(format!("/tmp/reckon-{}", self.prefix));
         let _ = std::fs::remove_file(format!("/tmp/reckon-{}i2c-1", self.prefix));
     }
 }

@@ -165,7 +165,7 @@ the actual distance. Targets: EKF ≤ 1 % and heading RMS ≤ 3° on every run �
 {accuracy_table}\n\n\
 ## Estimator step\n\nOne sensor sample through the gates, dead reckoning and the EKF prediction: **{step_ns:.0} ns** \
 (median of 200 batches of 10 000); one compass update: **{compass_ns:.0} ns** (target ≤ 5 µs). \
-Criterion: `cargo bench -p reckon-odometry` (measured 229 ns and 80 ns when this file was written).\n\n\
+Criterion measures the same step with `cargo bench -p reckon-odometry` (not run by `all`).\n\n\
 ## Heading controller\n\n`reckon-bench controller`: the simulator's physics, the estimator (fed a 75 Hz compass \
 with 2° noise) and the controller core in one loop, offline.\n\n{controller}\n\n\
 ## OI stream decoder throughput\n\nThe driver's 22-packet stream frame (59 bytes), decoded in 64-byte reads by \

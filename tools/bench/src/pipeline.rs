@@ -14,14 +14,12 @@
 use crate::stats::{Summary, summarise};
 use anyhow::Context;
 use iceoryx2::prelude::*;
-use nix::pty::openpty;
-use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
 use reckon_ipc_types::{
     Create2Sensors, HeadingSetpoint, Pose, WheelSpeedCommand, link_state, registry, setpoint_mode,
 };
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber, monotonic_ns};
-use reckon_serial_driver::oi::{self, DRIVER_STREAM_IDS, PacketValues};
+use reckon_serial_driver::oi;
 use std::os::fd::AsFd;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
@@ -135,43 +133,75 @@ pub fn watch() -> anyhow::Result<()> {
     result.map(|_| ()).map_err(|e| anyhow::anyhow!("{e:?}"))
 }
 
-fn frame(index: u32) -> Vec<u8> {
-    let mut values = PacketValues::default();
-    for id in 7..=58u8 {
-        values.set(id, 0);
-    }
-    // The wheels turn a little every frame, as when driving slowly.
-    values.set(43, (index.wrapping_mul(3) & 0xFFFF) as i32);
-    values.set(44, (index.wrapping_mul(3) & 0xFFFF) as i32);
-    values.set(22, 16000);
-    values.set(35, 2); // OI mode: safe
-    let mut out = [0u8; 200];
-    let len = oi::encode_stream_frame(DRIVER_STREAM_IDS, &values, &mut out);
-    out[..len].to_vec()
+/// The real processes of one loop measurement under a prefix of their own: the serial driver
+/// on `port` (if given), the estimator, the controller and `watchers` watching tools. Dropped
+/// (declare it before the nodes that use its prefix), it stops them and removes the prefix's
+/// files and its run dir.
+struct LoopRun {
+    prefix: String,
+    run_dir: PathBuf,
+    children: Children,
 }
 
-/// The estimator and the controller of a stack under `prefix`.
-fn spawn_estimator_and_controller(
-    bin_dir: &Path,
-    prefix: &str,
-    run_dir: &Path,
-) -> anyhow::Result<Vec<Child>> {
-    let spawn = |name: &str, args: &[&str]| {
-        Command::new(bin_dir.join(name))
-            .args(args)
-            .env("RECKON_PREFIX", prefix)
-            .env("RUST_LOG", "warn")
-            .spawn()
-            .with_context(|| format!("starting {name} (build the workspace first)"))
-    };
-    let checkpoint = run_dir.join("odometry.checkpoint");
-    Ok(vec![
-        spawn(
-            "reckon-odometry",
-            &["--checkpoint", &checkpoint.to_string_lossy()],
-        )?,
-        spawn("reckon-heading-controller", &["--stale-pose-ms", "100"])?,
-    ])
+impl LoopRun {
+    fn start(
+        bin_dir: &Path,
+        tag: &str,
+        watchers: usize,
+        port: Option<&Path>,
+    ) -> anyhow::Result<Self> {
+        let prefix = format!("bench{tag}{}_{watchers}_", std::process::id());
+        let run_dir = std::env::temp_dir().join(format!("reckon-{prefix}"));
+        std::fs::create_dir_all(&run_dir)?;
+        let mut run = Self {
+            prefix,
+            run_dir,
+            children: Children(Vec::new()),
+        };
+        let checkpoint = run.run_dir.join("odometry.checkpoint");
+        let checkpoint = checkpoint.to_string_lossy();
+        let mut services: Vec<(&str, Vec<&str>)> = Vec::new();
+        let port_text = port.map(|p| p.to_string_lossy().to_string());
+        if let Some(port) = &port_text {
+            services.push(("reckon-serial-driver", vec!["--port", port]));
+        }
+        services.push(("reckon-odometry", vec!["--checkpoint", &checkpoint]));
+        services.push(("reckon-heading-controller", vec!["--stale-pose-ms", "100"]));
+        for (name, args) in services {
+            run.children.0.push(
+                Command::new(bin_dir.join(name))
+                    .args(args)
+                    .env("RECKON_PREFIX", &run.prefix)
+                    .env("RUST_LOG", "warn")
+                    .spawn()
+                    .with_context(|| format!("starting {name} (build the workspace first)"))?,
+            );
+        }
+        let tools = spawn_watchers(&std::env::current_exe()?, &run.prefix, watchers)?;
+        run.children.0.extend(tools);
+        Ok(run)
+    }
+
+    /// The pids of the robot's processes (not the watchers).
+    fn service_pids(&self, services: usize) -> Vec<u32> {
+        self.children
+            .0
+            .iter()
+            .take(services)
+            .map(Child::id)
+            .collect()
+    }
+}
+
+impl Drop for LoopRun {
+    fn drop(&mut self) {
+        self.children.0.iter_mut().for_each(|c| {
+            let _ = c.kill();
+            let _ = c.wait();
+        });
+        reckon_kit::node::remove_prefix_files(&self.prefix);
+        let _ = std::fs::remove_dir_all(&self.run_dir);
+    }
 }
 
 fn hold_setpoint(setpoints: &mut TopicPublisher<HeadingSetpoint>) -> anyhow::Result<()> {
@@ -198,35 +228,10 @@ pub fn reckon_serial_loop(
     samples: usize,
     watchers: usize,
 ) -> anyhow::Result<(Summary, f64)> {
-    let prefix_text = format!("benchloop{}_{watchers}_", std::process::id());
-    let prefix = Prefix::new(&prefix_text)?;
-    let run_dir = std::env::temp_dir().join(format!("reckon-{prefix_text}"));
-    std::fs::create_dir_all(&run_dir)?;
-    let pair = openpty(None, None)?;
-    let mut termios = tcgetattr(&pair.slave)?;
-    cfmakeraw(&mut termios);
-    tcsetattr(&pair.slave, SetArg::TCSANOW, &termios)?;
-    let slave_path = nix::unistd::ttyname(&pair.slave)?;
-    let node = IpcNode::new(&prefix, "bench")?;
+    let (pair, slave_path) = crate::serial::robot_pty()?;
+    let run = LoopRun::start(bin_dir, "loop", watchers, Some(&slave_path))?;
+    let node = IpcNode::new(&Prefix::new(&run.prefix)?, "bench")?;
     let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT)?;
-    let mut children = Children(vec![
-        Command::new(bin_dir.join("reckon-serial-driver"))
-            .args(["--port", &slave_path.to_string_lossy()])
-            .env("RECKON_PREFIX", &prefix_text)
-            .env("RUST_LOG", "warn")
-            .spawn()
-            .context("starting reckon-serial-driver (build the workspace first)")?,
-    ]);
-    children.0.extend(spawn_estimator_and_controller(
-        bin_dir,
-        &prefix_text,
-        &run_dir,
-    )?);
-    children.0.extend(spawn_watchers(
-        &std::env::current_exe()?,
-        &prefix_text,
-        watchers,
-    )?);
     std::thread::sleep(Duration::from_millis(800));
     let mut buffer = [0u8; 4096];
     let poll_read = |buffer: &mut [u8], timeout_ms: u16| -> anyhow::Result<usize> {
@@ -241,7 +246,7 @@ pub fn reckon_serial_loop(
     };
     // Drain what the driver wrote at start (Start, Safe, Stream).
     while poll_read(&mut buffer, 50)? > 0 {}
-    let pids: Vec<u32> = children.0.iter().take(3).map(Child::id).collect();
+    let pids = run.service_pids(3);
     let cpu_before: Vec<f64> = pids
         .iter()
         .filter_map(|p| reckon_kit::procfs::cpu_seconds(*p))
@@ -255,7 +260,9 @@ pub fn reckon_serial_loop(
             hold_setpoint(&mut setpoints)?;
             next_setpoint = Instant::now() + Duration::from_millis(100);
         }
-        let bytes = frame(index + 1);
+        // The wheels turn a little every frame, as when driving slowly.
+        let counts = ((index + 1).wrapping_mul(3) & 0xFFFF) as u16;
+        let bytes = crate::serial::stream_frame(counts, counts);
         let (head, last) = bytes.split_at(bytes.len() - 1);
         nix::unistd::write(&pair.master, head)?;
         std::thread::sleep(Duration::from_micros(300));
@@ -281,11 +288,9 @@ pub fn reckon_serial_loop(
         .filter_map(|p| reckon_kit::procfs::cpu_seconds(*p))
         .collect();
     let cpu = (cpu_after.iter().sum::<f64>() - cpu_before.iter().sum::<f64>()) / elapsed * 100.0;
-    drop(children);
     drop(setpoints);
     drop(node);
-    reckon_kit::node::remove_prefix_files(&prefix_text);
-    let _ = std::fs::remove_dir_all(&run_dir);
+    drop(run);
     anyhow::ensure!(
         latencies.len() > samples / 2,
         "only {} of {samples} loops came back",
@@ -302,11 +307,8 @@ pub fn reckon_three_hops(
     samples: usize,
     watchers: usize,
 ) -> anyhow::Result<Summary> {
-    let prefix_text = format!("benchhops{}_{watchers}_", std::process::id());
-    let prefix = Prefix::new(&prefix_text)?;
-    let run_dir = std::env::temp_dir().join(format!("reckon-{prefix_text}"));
-    std::fs::create_dir_all(&run_dir)?;
-    let node = IpcNode::new(&prefix, "bench")?;
+    let run = LoopRun::start(bin_dir, "hops", watchers, None)?;
+    let node = IpcNode::new(&Prefix::new(&run.prefix)?, "bench")?;
     let mut sensors = TopicPublisher::<Create2Sensors>::new(&node, registry::CREATE2_SENSORS)?;
     let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT)?;
     let wheels = TopicSubscriber::<WheelSpeedCommand>::new(
@@ -317,16 +319,6 @@ pub fn reckon_three_hops(
             history: 0,
         },
     )?;
-    let mut children = Children(spawn_estimator_and_controller(
-        bin_dir,
-        &prefix_text,
-        &run_dir,
-    )?);
-    children.0.extend(spawn_watchers(
-        &std::env::current_exe()?,
-        &prefix_text,
-        watchers,
-    )?);
     std::thread::sleep(Duration::from_millis(800));
     let waitset = reckon_kit::node::waitset()?;
     let guard = waitset
@@ -372,11 +364,9 @@ pub fn reckon_three_hops(
         std::thread::sleep(PERIOD);
     }
     drop(guard);
-    drop(children);
     drop((sensors, setpoints, wheels));
     drop(node);
-    reckon_kit::node::remove_prefix_files(&prefix_text);
-    let _ = std::fs::remove_dir_all(&run_dir);
+    drop(run);
     anyhow::ensure!(
         latencies.len() > samples / 2,
         "only {} of {samples} loops came back",

@@ -14,17 +14,35 @@ use std::hint::black_box;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-fn frame_bytes(index: u32) -> Vec<u8> {
+/// The driver's stream frame with these encoder counts (a full battery, safe mode).
+pub fn stream_frame(left_counts: u16, right_counts: u16) -> Vec<u8> {
     let mut values = PacketValues::default();
     for id in 7..=58u8 {
         values.set(id, 0);
     }
-    values.set(43, (index & 0xFFFF) as i32);
-    values.set(44, ((index >> 16) & 0xFFFF) as i32);
+    values.set(43, i32::from(left_counts));
+    values.set(44, i32::from(right_counts));
     values.set(22, 16000);
+    values.set(35, 2); // OI mode: safe
     let mut out = [0u8; 200];
     let len = oi::encode_stream_frame(DRIVER_STREAM_IDS, &values, &mut out);
     out[..len].to_vec()
+}
+
+/// A frame carrying `index` in its encoder counts (low 16 bits left, high right).
+fn frame_bytes(index: u32) -> Vec<u8> {
+    stream_frame((index & 0xFFFF) as u16, (index >> 16) as u16)
+}
+
+/// A raw pty for this process to play the robot on: its master, and the slave's path for the
+/// driver.
+pub fn robot_pty() -> anyhow::Result<(nix::pty::OpenptyResult, std::path::PathBuf)> {
+    let pair = openpty(None, None)?;
+    let mut termios = tcgetattr(&pair.slave)?;
+    cfmakeraw(&mut termios);
+    tcsetattr(&pair.slave, SetArg::TCSANOW, &termios)?;
+    let slave_path = nix::unistd::ttyname(&pair.slave)?;
+    Ok((pair, slave_path))
 }
 
 /// Frames per second the decoder sustains on clean input and with 1 garbage byte in 50.
@@ -76,11 +94,7 @@ pub fn decoder_throughput() -> String {
 pub fn driver_latency(bin_dir: &Path, frames: u32) -> anyhow::Result<String> {
     let prefix_text = format!("bench{}_", std::process::id());
     let prefix = Prefix::new(&prefix_text)?;
-    let pair = openpty(None, None)?;
-    let mut termios = tcgetattr(&pair.slave)?;
-    cfmakeraw(&mut termios);
-    tcsetattr(&pair.slave, SetArg::TCSANOW, &termios)?;
-    let slave_path = nix::unistd::ttyname(&pair.slave)?;
+    let (pair, slave_path) = robot_pty()?;
     let node = IpcNode::new(&prefix, "bench")?;
     let sensors = TopicSubscriber::<Create2Sensors>::new(
         &node,
