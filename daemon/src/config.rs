@@ -39,7 +39,8 @@ pub enum Escalation {
 pub struct ServiceConfig {
     /// Program: a reckon binary name (looked up next to the daemon first), or a path.
     pub command: String,
-    /// Arguments; `{prefix}`, `{run_dir}` and `{config}` (this file's path) are replaced.
+    /// Arguments; `{prefix}`, `{run_dir}`, `{config}` (this file's path) and `{robot_id}` are
+    /// replaced.
     #[serde(default)]
     pub args: Vec<String>,
     /// Extra environment.
@@ -48,6 +49,10 @@ pub struct ServiceConfig {
     /// Services that must be ready before this one starts.
     #[serde(default)]
     pub depends_on: Vec<String>,
+    /// Started with the stack; `false`: configured, but started only by `reckon start NAME`
+    /// or `reckond --enable NAME` (an optional service, like the bridge).
+    #[serde(default = "default_enabled")]
+    pub enabled: bool,
     /// Restart policy.
     #[serde(default = "default_restart")]
     pub restart: RestartPolicy,
@@ -83,6 +88,9 @@ pub struct ServiceConfig {
     pub escalation: Option<Escalation>,
 }
 
+fn default_enabled() -> bool {
+    true
+}
 fn default_restart() -> RestartPolicy {
     RestartPolicy::Always
 }
@@ -120,6 +128,9 @@ fn default_stop_timeout_ms() -> u64 {
 pub struct DaemonConfig {
     /// iceoryx2 prefix (the `--prefix` flag and RECKON_PREFIX override it).
     pub prefix: Option<String>,
+    /// This robot's id on the network (`{robot_id}`; `--robot-id` and RECKON_ROBOT_ID
+    /// override it; default: the host name).
+    pub robot_id: Option<String>,
     /// Where the daemon writes its log; relative paths are relative to the config file.
     #[serde(default = "default_log_dir")]
     pub log_dir: PathBuf,
@@ -132,6 +143,8 @@ pub struct DaemonConfig {
     /// Settings of the compass driver (`--config {config}`); `reckon calibrate compass`
     /// writes `[compass.calibration]`.
     pub compass: Option<toml::Table>,
+    /// Settings of the Zenoh bridge (`--config {config}`).
+    pub bridge: Option<toml::Table>,
 }
 
 fn default_log_dir() -> PathBuf {
@@ -202,6 +215,11 @@ pub fn validate(loaded: Loaded<DaemonConfig>) -> Result<Validated, ConfigError> 
     {
         return Err(loaded.reject("prefix", error.to_string()));
     }
+    if let Some(id) = &config.robot_id
+        && let Err(error) = reckon_kit::validate_robot_id(id)
+    {
+        return Err(loaded.reject("robot_id", error));
+    }
     for (name, service) in &config.services {
         let key = |field: &str| format!("services.{name}.{field}");
         if name.is_empty()
@@ -259,6 +277,31 @@ pub fn validate(loaded: Loaded<DaemonConfig>) -> Result<Validated, ConfigError> 
         path: loaded.path.clone(),
         config: loaded.value,
     })
+}
+
+/// The robot id to run with: `explicit` (flag or environment), else the file's, else the
+/// host name made into a valid id.
+pub fn robot_id(explicit: Option<&str>, config: &DaemonConfig) -> Result<String, String> {
+    if let Some(id) = explicit.or(config.robot_id.as_deref()) {
+        reckon_kit::validate_robot_id(id)?;
+        return Ok(id.to_string());
+    }
+    let host = nix::unistd::gethostname()
+        .ok()
+        .and_then(|h| h.into_string().ok())
+        .unwrap_or_default();
+    let id: String = host
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '-'
+            }
+        })
+        .take(32)
+        .collect();
+    Ok(if id.is_empty() { "robot".into() } else { id })
 }
 
 /// Dependencies first; on a cycle, the services on it.

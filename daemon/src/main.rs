@@ -21,6 +21,14 @@ struct Args {
     /// Validate the configuration and exit.
     #[arg(long)]
     check: bool,
+    /// This robot's id on the network (`{robot_id}` in the configuration); default: the
+    /// file's `robot_id`, else the host name.
+    #[arg(long, env = "RECKON_ROBOT_ID")]
+    robot_id: Option<String>,
+    /// Also start this service although its configuration says `enabled = false` (repeat or
+    /// separate with commas), e.g. --enable bridge.
+    #[arg(long, value_delimiter = ',')]
+    enable: Vec<String>,
 }
 
 fn main() {
@@ -43,6 +51,25 @@ fn main() {
             std::process::exit(2);
         }
     };
+    if let Some(unknown) = args
+        .enable
+        .iter()
+        .find(|name| !config.config.services.contains_key(*name))
+    {
+        eprintln!(
+            "reckond: --enable {unknown}: no such service in {} (it has: {})",
+            config.path.display(),
+            config.start_order.join(", ")
+        );
+        std::process::exit(2);
+    }
+    let robot_id = match reckond::config::robot_id(args.robot_id.as_deref(), &config.config) {
+        Ok(id) => id,
+        Err(error) => {
+            eprintln!("reckond: --robot-id: {error}");
+            std::process::exit(2);
+        }
+    };
     if args.check {
         println!(
             "{}: ok ({} services: {})",
@@ -52,7 +79,7 @@ fn main() {
         );
         return;
     }
-    if let Err(error) = run(args, config, child_signals) {
+    if let Err(error) = run(args, config, robot_id, child_signals) {
         eprintln!("reckond: {error:#}");
         std::process::exit(1);
     }
@@ -61,6 +88,7 @@ fn main() {
 fn run(
     args: Args,
     config: reckond::config::Validated,
+    robot_id: String,
     child_signals: ChildSignals,
 ) -> anyhow::Result<()> {
     let explicit_prefix = std::env::var_os("RECKON_PREFIX").is_some()
@@ -103,6 +131,8 @@ fn run(
         bin_dir,
         run_dir,
         config_file,
+        robot_id,
+        enable: args.enable,
         log,
         notify: SdNotify::from_env(),
     };

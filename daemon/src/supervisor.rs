@@ -152,6 +152,10 @@ pub struct Options {
     pub run_dir: PathBuf,
     /// `{config}`: the configuration file (the embedded one is written into `run_dir`).
     pub config_file: PathBuf,
+    /// `{robot_id}`: the robot's id on the network.
+    pub robot_id: String,
+    /// Services to start although the configuration has `enabled = false`.
+    pub enable: Vec<String>,
     /// The log.
     pub log: LogSink,
     /// systemd notification socket, when started by systemd.
@@ -190,7 +194,7 @@ impl Supervisor {
                 escalation: config.effective_escalation(name),
                 config: config.clone(),
                 state: service_state::STOPPED,
-                want_running: true,
+                want_running: config.enabled || options.enable.contains(name),
                 process: None,
                 last_heartbeat_ns: 0,
                 crash_detected_ns: None,
@@ -284,6 +288,7 @@ impl Supervisor {
         text.replace("{prefix}", self.options.prefix.as_str())
             .replace("{run_dir}", &self.options.run_dir.display().to_string())
             .replace("{config}", &self.options.config_file.display().to_string())
+            .replace("{robot_id}", &self.options.robot_id)
     }
 
     fn spawn(&mut self, index: usize) {
@@ -296,6 +301,7 @@ impl Supervisor {
             .args(&args)
             .envs(&service.config.env)
             .env("RECKON_PREFIX", self.options.prefix.as_str())
+            .env("RECKON_ROBOT_ID", &self.options.robot_id)
             .env("RECKON_SERVICE", &service.name)
             .env("RECKON_RESTART", service.restarts.to_string())
             .stdin(Stdio::null())

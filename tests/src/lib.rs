@@ -317,10 +317,15 @@ impl Drop for Harness {
         }
         remove_shm(&self.prefix);
         let _ = std::fs::remove_dir_all(&self.dir);
-        // The daemon's run dir (pty link, lock) and the simulator's default link.
-        let _ = std::fs::remove_dir_all(format!("/tmp/reckon-{}", self.prefix));
-        let _ = std::fs::remove_file(format!("/tmp/reckon-{}create2", self.prefix));
-        let _ = std::fs::remove_file(format!("/tmp/reckon-{}i2c-1", self.prefix));
+        // The daemons' run dirs (pty link, lock; one per robot of `reckon up --robots`) and
+        // the simulator's default links: everything in /tmp named after this prefix.
+        let mine = format!("reckon-{}", self.prefix);
+        for entry in std::fs::read_dir("/tmp").into_iter().flatten().flatten() {
+            if entry.file_name().to_string_lossy().starts_with(&mine) {
+                let path = entry.path();
+                let _ = std::fs::remove_dir_all(&path).or_else(|_| std::fs::remove_file(&path));
+            }
+        }
         self.done.store(true, Ordering::Relaxed);
     }
 }
@@ -423,6 +428,22 @@ impl Lines {
     pub fn next_line(&self, timeout: Duration) -> Option<String> {
         self.receiver.recv_timeout(timeout).ok()
     }
+}
+
+/// Whether a `reckon status --json` row is of a service the stack started: an optional
+/// service never started (`enabled = false`, like the bridge) is "stopped" with no pid and no
+/// restarts.
+pub fn started(row: &serde_json::Value) -> bool {
+    !(row["state"] == "stopped" && row["pid"] == 0 && row["restarts"] == 0)
+}
+
+/// Every service the stack started is running.
+pub fn all_running(status: &serde_json::Value) -> bool {
+    status["services"].as_array().is_some_and(|rows| {
+        rows.iter()
+            .filter(|r| started(r))
+            .all(|r| r["state"] == "running")
+    })
 }
 
 /// Polls `condition` every 20 ms until it holds or `timeout` passes.

@@ -427,6 +427,7 @@ pub fn service_pids(harness: &Harness) -> BTreeMap<String, u64> {
         .and_then(|s| s["services"].as_array().cloned())
         .unwrap_or_default()
         .iter()
+        .filter(|r| crate::started(r))
         .filter_map(|r| Some((r["name"].as_str()?.to_string(), r["pid"].as_u64()?)))
         .collect()
 }
@@ -604,13 +605,8 @@ fn execute(harness: &Harness, scenario: &Scenario, outcome: &mut Outcome) -> any
     }
     // Let restarts and the robot settle, stopped.
     let settle = Instant::now();
-    let everyone_back = |harness: &Harness| {
-        harness.status().is_some_and(|s| {
-            s["services"]
-                .as_array()
-                .is_some_and(|rows| rows.iter().all(|r| r["state"] == "running"))
-        })
-    };
+    let everyone_back =
+        |harness: &Harness| harness.status().is_some_and(|s| crate::all_running(&s));
     while settle.elapsed() < Duration::from_secs(12) {
         let now = reckon_kit::monotonic_ns();
         if now >= next_setpoint_ns {

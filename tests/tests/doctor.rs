@@ -15,7 +15,7 @@ fn doctor_checks_binaries_finds_and_cleans_stale_memory_and_validates_configs() 
         .iter()
         .filter(|c| c["check"].as_str().unwrap().starts_with("binary "))
         .collect();
-    assert_eq!(binaries.len(), 7, "{stdout}");
+    assert_eq!(binaries.len(), 8, "{stdout}");
     assert!(binaries.iter().all(|c| c["verdict"] == "ok"), "{stdout}");
 
     // A SIGKILLed simulator leaves its node behind.

@@ -24,7 +24,7 @@ pub mod topic;
 
 pub use clock::monotonic_ns;
 pub use heartbeat::HeartbeatPublisher;
-pub use node::{CommonArgs, IpcNode, Prefix};
+pub use node::{CommonArgs, IpcNode, Prefix, validate_robot_id};
 pub use topic::{TopicPublisher, TopicSubscriber};
 
 /// The iceoryx2 service flavour every reckon process uses: inter-process, single-threaded ports.

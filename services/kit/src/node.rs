@@ -130,6 +130,25 @@ pub fn keep_running(result: Result<WaitSetRunResult, WaitSetRunError>) -> anyhow
     }
 }
 
+/// Checks a robot id, the robot's name on the network: 1 to 32 ASCII letters, digits, `-` or
+/// `_` (one chunk of a Zenoh key, no wildcard).
+pub fn validate_robot_id(id: &str) -> Result<(), String> {
+    if id.is_empty() || id.len() > 32 {
+        return Err(format!(
+            "robot id {id:?}: 1 to 32 characters (letters, digits, '-', '_')"
+        ));
+    }
+    if let Some(bad) = id
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || *c == '-' || *c == '_'))
+    {
+        return Err(format!(
+            "robot id {id:?}: {bad:?} is not allowed (letters, digits, '-', '_')"
+        ));
+    }
+    Ok(())
+}
+
 /// Where iceoryx2 keeps a prefix's files: shared memory and its root folder.
 const RESOURCE_DIRS: &[&str] = &[
     "/dev/shm",

@@ -193,11 +193,9 @@ fn main() -> anyhow::Result<()> {
         {
             // Survived: every service running again within 10 s of the fault.
             let back = wait_until(Duration::from_secs(8), || {
-                harness.status().is_some_and(|s| {
-                    s["services"]
-                        .as_array()
-                        .is_some_and(|rows| rows.iter().all(|r| r["state"] == "running"))
-                })
+                harness
+                    .status()
+                    .is_some_and(|s| reckon_tests::all_running(&s))
             });
             if !back {
                 not_survived.push(format!("{fault} at {:.0} s", start.elapsed().as_secs_f64()));

@@ -25,6 +25,7 @@ pub struct DoctorArgs {
 /// The binaries of a stack (next to `reckon`).
 const BINARIES: &[&str] = &[
     "reckond",
+    "reckon-bridge",
     "reckon-sim",
     "reckon-serial-driver",
     "reckon-compass-driver",

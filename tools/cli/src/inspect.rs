@@ -27,6 +27,12 @@ pub struct ListArgs {
     /// One JSON object per topic instead of a table.
     #[arg(long)]
     json: bool,
+    /// What robots on the network forward (their bridges' topics, rates and counters):
+    /// every robot seen, or ROBOT.
+    #[arg(long, value_name = "ROBOT", num_args = 0..=1, default_missing_value = "*")]
+    remote: Option<String>,
+    #[command(flatten)]
+    zenoh: reckon_bridge::session::ZenohArgs,
 }
 
 struct Counts;
@@ -53,6 +59,9 @@ impl TopicVisitor for TypeNameOf {
 }
 
 pub fn list(prefix: &Prefix, args: &ListArgs) -> anyhow::Result<()> {
+    if let Some(robot) = &args.remote {
+        return crate::remote::list(robot, args.json, &args.zenoh);
+    }
     let node = tool_node(prefix, "list")?;
     let mut out = std::io::stdout().lock();
     if !args.json {
@@ -115,6 +124,12 @@ pub struct EchoArgs {
     /// Also print the samples the publisher still holds (its history).
     #[arg(long)]
     history: bool,
+    /// On robots over the network (through their bridges): every robot seen, or ROBOT.
+    /// Put it after the topic, or write --remote=ROBOT.
+    #[arg(long, value_name = "ROBOT", num_args = 0..=1, default_missing_value = "*")]
+    remote: Option<String>,
+    #[command(flatten)]
+    zenoh: reckon_bridge::session::ZenohArgs,
 }
 
 struct Echo<'a> {
@@ -230,7 +245,7 @@ impl TopicVisitor for Echo<'_> {
     }
 }
 
-fn write_readable(
+pub fn write_readable(
     out: &mut impl Write,
     value: &serde_json::Value,
     indent: usize,
@@ -258,6 +273,18 @@ fn write_readable(
 
 pub fn echo(prefix: &Prefix, args: &EchoArgs) -> anyhow::Result<()> {
     let topic = find_topic(&args.topic)?;
+    if let Some(robot) = &args.remote {
+        return registry::visit(
+            topic,
+            crate::remote::Echo {
+                robot,
+                json: args.json,
+                count: args.count,
+                timeout: Duration::from_secs_f64(args.timeout_s.max(0.001)),
+                zenoh: &args.zenoh,
+            },
+        );
+    }
     let node = tool_node(prefix, "echo")?;
     registry::visit(topic, Echo { node: &node, args })
 }
@@ -278,6 +305,12 @@ pub struct PubArgs {
     /// Wait until this many subscribers are connected before the first sample.
     #[arg(long, default_value_t = 0)]
     wait_for_subscribers: usize,
+    /// Send to ROBOT over the network, through its bridge (commands only: control/setpoint;
+    /// the bridge bounds how long each stays valid).
+    #[arg(long, value_name = "ROBOT")]
+    remote: Option<String>,
+    #[command(flatten)]
+    zenoh: reckon_bridge::session::ZenohArgs,
 }
 
 struct Publish<'a> {
@@ -334,6 +367,18 @@ impl TopicVisitor for Publish<'_> {
 
 pub fn publish(prefix: &Prefix, args: &PubArgs) -> anyhow::Result<()> {
     let topic = find_topic(&args.topic)?;
+    if let Some(robot) = &args.remote {
+        return registry::visit(
+            topic,
+            crate::remote::Publish {
+                robot,
+                json: &args.json,
+                rate: args.rate,
+                count: args.count,
+                zenoh: &args.zenoh,
+            },
+        );
+    }
     let node = tool_node(prefix, "pub")?;
     registry::visit(topic, Publish { node: &node, args })
 }
@@ -348,6 +393,12 @@ pub struct HzArgs {
     /// One JSON object instead of the text.
     #[arg(long)]
     json: bool,
+    /// On robots over the network (through their bridges): every robot seen, or ROBOT.
+    /// Put it after the topic, or write --remote=ROBOT.
+    #[arg(long, value_name = "ROBOT", num_args = 0..=1, default_missing_value = "*")]
+    remote: Option<String>,
+    #[command(flatten)]
+    zenoh: reckon_bridge::session::ZenohArgs,
 }
 
 struct Hz<'a> {
@@ -442,6 +493,17 @@ impl TopicVisitor for Hz<'_> {
 
 pub fn hz(prefix: &Prefix, args: &HzArgs) -> anyhow::Result<()> {
     let topic = find_topic(&args.topic)?;
+    if let Some(robot) = &args.remote {
+        return registry::visit(
+            topic,
+            crate::remote::Hz {
+                robot,
+                window: Duration::from_secs_f64(args.window_s.clamp(0.1, 3600.0)),
+                json: args.json,
+                zenoh: &args.zenoh,
+            },
+        );
+    }
     let node = tool_node(prefix, "hz")?;
     registry::visit(topic, Hz { node: &node, args })
 }

@@ -5,10 +5,12 @@ mod doctor;
 mod inspect;
 mod log;
 mod mission;
+mod remote;
 mod replay;
 mod report;
 mod stack;
 mod svg;
+mod swarm;
 mod top;
 
 use clap::{Parser, Subcommand};
@@ -45,15 +47,21 @@ enum Command {
     ///
     /// Example: reckon pub control/setpoint '{"mode":1,"yaw_rad":0.5,"speed_mm_s":100}' --rate 10
     Pub(inspect::PubArgs),
-    /// Run the stack under the daemon in the foreground (the simulator stack by default).
+    /// Run the stack under the daemon in the foreground (the simulator stack by default);
+    /// with --robots N, N simulated robots, each its own stack and bridge.
     ///
-    /// Example: reckon up            (Ctrl-C stops everything)
+    /// Example: reckon up            (Ctrl-C stops everything)     |     reckon up --robots 3
     Up(stack::UpArgs),
     /// A live view: services (state, uptime, restarts, restart latency, CPU, RSS), topics
     /// (rate, age, gaps) and the robot (pose, heading, speed, battery, link). Read-only.
     ///
     /// Example: reckon top            (q quits; --once prints one frame as text)
     Top(top::TopArgs),
+    /// A live table of every robot on the network (through their bridges): pose, heading,
+    /// speed, battery, services up/failed, last seen; robots lost and recovered.
+    ///
+    /// Example: reckon swarm            (reckon swarm --json: JSON lines; --once: one table)
+    Swarm(swarm::SwarmArgs),
     /// Show every supervised service: state, pid, uptime, restarts, restart latency.
     ///
     /// Example: reckon status --json
@@ -124,6 +132,7 @@ fn main() {
         Command::Hz(args) => inspect::hz(&prefix, &args),
         Command::Up(args) => stack::up(&prefix, &args),
         Command::Top(args) => top::top(&prefix, &args),
+        Command::Swarm(args) => swarm::swarm(&args),
         Command::Status(args) => stack::status(&prefix, &args),
         Command::Start(args) => stack::start(&prefix, &args),
         Command::Stop(args) => stack::stop(&prefix, &args),

@@ -16,26 +16,194 @@ use std::time::Duration;
 pub struct UpArgs {
     /// Configuration file; default: the whole stack on the simulator (config/sim.toml).
     config: Option<PathBuf>,
+    /// Start the Zenoh bridge too (the robot's topics on reckon/<robot-id>/<topic>).
+    #[arg(long)]
+    bridge: bool,
+    /// Run N robots, each its own stack with its bridge: robot ids <robot-name>1…N, iceoryx2
+    /// prefixes <prefix><robot-id>_ (e.g. `reckon status --prefix reckon_sim2_`). A robot
+    /// whose daemon dies is started again; Ctrl-C stops them all. Watch them with `reckon swarm`.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=32))]
+    robots: Option<u32>,
+    /// With --robots: the robot ids begin with this.
+    #[arg(long, default_value = "sim")]
+    robot_name: String,
 }
 
-/// Runs `reckond` (next to this binary) in the foreground, in place of this process.
-pub fn up(prefix: &Prefix, args: &UpArgs) -> anyhow::Result<()> {
-    use std::os::unix::process::CommandExt;
-    let exe = std::env::current_exe()?;
-    let daemon = exe.with_file_name("reckond");
+fn daemon_path() -> anyhow::Result<PathBuf> {
+    let daemon = std::env::current_exe()?.with_file_name("reckond");
     if !daemon.exists() {
         bail!(
             "{} is missing: build every binary with `cargo build --release`",
             daemon.display()
         );
     }
+    Ok(daemon)
+}
+
+/// Runs `reckond` (next to this binary) in the foreground, in place of this process; with
+/// `--robots N`, N daemons under this process.
+pub fn up(prefix: &Prefix, args: &UpArgs) -> anyhow::Result<()> {
+    use std::os::unix::process::CommandExt;
+    if let Some(robots) = args.robots {
+        return up_robots(prefix, args, robots);
+    }
+    let daemon = daemon_path()?;
     let mut command = std::process::Command::new(&daemon);
     command.env("RECKON_PREFIX", prefix.as_str());
     if let Some(config) = &args.config {
         command.arg(config);
     }
+    if args.bridge {
+        command.args(["--enable", "bridge"]);
+    }
     let error = command.exec();
     Err(anyhow!("starting {}: {error}", daemon.display()))
+}
+
+/// A robot of `reckon up --robots N`.
+struct Robot {
+    id: String,
+    prefix: Prefix,
+    child: Option<std::process::Child>,
+    started: std::time::Instant,
+}
+
+/// Copies `input` line by line to stdout (or stderr), each line after `label`.
+fn prefix_lines(input: impl std::io::Read, label: &str, to_stderr: bool) {
+    use std::io::{BufRead, Write};
+    for line in std::io::BufReader::new(input).lines() {
+        let Ok(line) = line else { break };
+        let written = if to_stderr {
+            writeln!(std::io::stderr().lock(), "{label} {line}")
+        } else {
+            writeln!(std::io::stdout().lock(), "{label} {line}")
+        };
+        if written.is_err() {
+            break;
+        }
+    }
+}
+
+fn up_robots(prefix: &Prefix, args: &UpArgs, count: u32) -> anyhow::Result<()> {
+    use signal_hook::consts::{SIGCHLD, SIGINT, SIGTERM};
+    let daemon = daemon_path()?;
+    let mut signals = signal_hook::iterator::Signals::new([SIGCHLD, SIGINT, SIGTERM])?;
+    let spawn = |robot: &Robot| -> anyhow::Result<std::process::Child> {
+        let mut command = std::process::Command::new(&daemon);
+        command.env("RECKON_PREFIX", robot.prefix.as_str()).args([
+            "--enable",
+            "bridge",
+            "--robot-id",
+            &robot.id,
+        ]);
+        if let Some(config) = &args.config {
+            command.arg(config);
+        }
+        command
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped());
+        let mut child = command
+            .spawn()
+            .with_context(|| format!("starting {} for robot {}", daemon.display(), robot.id))?;
+        // Each robot's lines, marked with its id.
+        let label = format!("{:<6}", robot.id);
+        if let Some(stdout) = child.stdout.take() {
+            let label = label.clone();
+            std::thread::spawn(move || prefix_lines(stdout, &label, false));
+        }
+        if let Some(stderr) = child.stderr.take() {
+            std::thread::spawn(move || prefix_lines(stderr, &label, true));
+        }
+        Ok(child)
+    };
+    let mut robots = Vec::new();
+    for index in 1..=count {
+        let id = format!("{}{index}", args.robot_name);
+        reckon_kit::validate_robot_id(&id).map_err(|e| anyhow!("--robot-name: {e}"))?;
+        let robot_prefix = Prefix::new(&format!("{}{id}_", prefix.as_str()))?;
+        let mut robot = Robot {
+            id,
+            prefix: robot_prefix,
+            child: None,
+            started: std::time::Instant::now(),
+        };
+        robot.child = Some(spawn(&robot)?);
+        eprintln!(
+            "reckon: robot {} runs under prefix {} (reckond pid {}); `reckon status --prefix {}`",
+            robot.id,
+            robot.prefix.as_str(),
+            robot.child.as_ref().map_or(0, |c| c.id()),
+            robot.prefix.as_str()
+        );
+        robots.push(robot);
+    }
+    eprintln!("reckon: {count} robots up; watch them with `reckon swarm`, Ctrl-C stops them all");
+    'watch: for signal in signals.forever() {
+        if signal != SIGCHLD {
+            break;
+        }
+        for robot in &mut robots {
+            let Some(child) = robot.child.as_mut() else {
+                continue;
+            };
+            let Ok(Some(status)) = child.try_wait() else {
+                continue;
+            };
+            robot.child = None;
+            if robot.started.elapsed() < Duration::from_secs(3) {
+                eprintln!(
+                    "reckon: robot {}'s daemon ended at start ({status}); not starting it again",
+                    robot.id
+                );
+                continue;
+            }
+            eprintln!(
+                "reckon: robot {}'s daemon ended ({status}); starting it again in 1 s",
+                robot.id
+            );
+            std::thread::sleep(Duration::from_secs(1));
+            robot.started = std::time::Instant::now();
+            match spawn(robot) {
+                Ok(child) => {
+                    eprintln!(
+                        "reckon: robot {} restarted (reckond pid {})",
+                        robot.id,
+                        child.id()
+                    );
+                    robot.child = Some(child);
+                }
+                Err(error) => eprintln!("reckon: {error:#}"),
+            }
+        }
+        if robots.iter().all(|r| r.child.is_none()) {
+            break 'watch;
+        }
+    }
+    eprintln!("reckon: stopping {} robots", robots.len());
+    for robot in &robots {
+        if let Some(child) = &robot.child {
+            let _ = nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(child.id() as i32),
+                nix::sys::signal::Signal::SIGTERM,
+            );
+        }
+    }
+    let deadline = std::time::Instant::now() + Duration::from_secs(15);
+    for robot in &mut robots {
+        if let Some(child) = robot.child.as_mut() {
+            while std::time::Instant::now() < deadline {
+                if let Ok(Some(_)) = child.try_wait() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            if let Ok(None) = child.try_wait() {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+    }
+    Ok(())
 }
 
 fn client(prefix: &Prefix) -> anyhow::Result<(IpcNode, ControlClient)> {
@@ -94,6 +262,12 @@ pub struct StatusArgs {
     /// One JSON object instead of the table.
     #[arg(long)]
     json: bool,
+    /// The status of robots on the network (through their bridges) instead of the local
+    /// stack: every robot seen, or ROBOT.
+    #[arg(long, value_name = "ROBOT", num_args = 0..=1, default_missing_value = "*")]
+    remote: Option<String>,
+    #[command(flatten)]
+    zenoh: reckon_bridge::session::ZenohArgs,
 }
 
 /// The daemon's latest status sample, waiting up to 2 s for one.
@@ -139,25 +313,13 @@ pub fn latest_status(node: &IpcNode) -> anyhow::Result<DaemonStatus> {
 }
 
 pub fn status(prefix: &Prefix, args: &StatusArgs) -> anyhow::Result<()> {
+    if let Some(robot) = &args.remote {
+        return crate::remote::status(robot, args.json, &args.zenoh);
+    }
     let node = IpcNode::new(prefix, &format!("reckon-status-{}", std::process::id()))?;
     let status = latest_status(&node)?;
     if args.json {
-        println!(
-            "{}",
-            serde_json::to_string(&serde_json::json!({
-                "daemon_pid": status.daemon_pid,
-                "services": status.rows().iter().map(|row| serde_json::json!({
-                    "name": row.name.as_str(),
-                    "state": service_state::name(row.state),
-                    "pid": row.pid,
-                    "uptime_ms": row.uptime_ms,
-                    "restarts": row.restarts,
-                    "last_exit_code": row.last_exit_code,
-                    "last_exit_signal": row.last_exit_signal,
-                    "last_restart_latency_us": row.last_restart_latency_us,
-                })).collect::<Vec<_>>(),
-            }))?
-        );
+        println!("{}", status_json(&status));
         return Ok(());
     }
     println!(
@@ -165,6 +327,29 @@ pub fn status(prefix: &Prefix, args: &StatusArgs) -> anyhow::Result<()> {
         status.daemon_pid,
         prefix.as_str()
     );
+    print_status_table(&status);
+    Ok(())
+}
+
+/// The status as one JSON object.
+pub fn status_json(status: &DaemonStatus) -> serde_json::Value {
+    serde_json::json!({
+        "daemon_pid": status.daemon_pid,
+        "services": status.rows().iter().map(|row| serde_json::json!({
+            "name": row.name.as_str(),
+            "state": service_state::name(row.state),
+            "pid": row.pid,
+            "uptime_ms": row.uptime_ms,
+            "restarts": row.restarts,
+            "last_exit_code": row.last_exit_code,
+            "last_exit_signal": row.last_exit_signal,
+            "last_restart_latency_us": row.last_restart_latency_us,
+        })).collect::<Vec<_>>(),
+    })
+}
+
+/// The table of `reckon status`.
+pub fn print_status_table(status: &DaemonStatus) {
     println!(
         "{:<20} {:<9} {:>7} {:>10} {:>8} {:>10} {:>12}",
         "SERVICE", "STATE", "PID", "UPTIME_S", "RESTARTS", "LAST_EXIT", "RESTART_MS"
@@ -195,7 +380,6 @@ pub fn status(prefix: &Prefix, args: &StatusArgs) -> anyhow::Result<()> {
             latency
         );
     }
-    Ok(())
 }
 
 #[derive(Debug, clap::Subcommand)]

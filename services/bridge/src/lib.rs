@@ -1,0 +1,23 @@
+//! The Zenoh bridge between one robot's shared memory and the network, and what the ground
+//! station's tools share with it.
+//!
+//! - [`keys`]: `reckon/<robot>/<topic>` for samples, `reckon/<robot>/@alive` (a liveliness
+//!   token while the bridge runs) and `reckon/<robot>/@info` (the bridge's JSON info).
+//! - [`wire`]: a Zenoh payload is the sample's bytes as they are in shared memory (its CDR
+//!   body, as in the logs); the attachment carries the layout fingerprint, checked on receipt.
+//! - [`rate`]: per-topic rate limits and the rule for which topics are downsampled.
+//! - [`config`]: the `[bridge]` table of the daemon's configuration.
+//! - [`command`]: a remote setpoint made safe on the robot (its deadline on the robot's clock,
+//!   bounded).
+//! - [`session`]: the Zenoh session options every reckon process takes alike.
+//! - [`swarm`]: the ground station's table of robots (pose, battery, services, lost/recovered).
+//!
+//! All but [`session`] are pure.
+
+pub mod command;
+pub mod config;
+pub mod keys;
+pub mod rate;
+pub mod session;
+pub mod swarm;
+pub mod wire;

@@ -1,0 +1,449 @@
+//! `reckon-bridge`: forwards the robot's topics from shared memory to Zenoh
+//! (`reckon/<robot>/<topic>`, the sample bytes with the layout fingerprint attached), each
+//! within its rate limit, and publishes remote setpoints from `reckon/<robot>/control/setpoint`
+//! into shared memory with a deadline on the robot's clock. While it runs it holds the
+//! liveliness token `reckon/<robot>/@alive` and answers `reckon/<robot>/@info` (JSON).
+//!
+//! It never holds the robot back: subscribers use safe overflow (a slow bridge loses its own
+//! oldest samples, the publishers never wait), Zenoh drops messages under congestion instead
+//! of blocking, and the bridge is a process of its own.
+
+use anyhow::{Context, anyhow};
+use clap::Parser;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::*;
+use reckon_bridge::config::{self, Route};
+use reckon_bridge::rate::{self, RateLimit};
+use reckon_bridge::session::{self, ZenohArgs};
+use reckon_bridge::wire::Envelope;
+use reckon_bridge::{command, keys};
+use reckon_ipc_types::registry::{self, TopicVisitor};
+use reckon_ipc_types::{HeadingSetpoint, Sample, Topic, heartbeat_state};
+use reckon_kit::topic::SubscriberOptions;
+use reckon_kit::{
+    CommonArgs, HeartbeatPublisher, Ipc, IpcNode, Prefix, TopicPublisher, TopicSubscriber,
+};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use zenoh::Wait;
+use zenoh::qos::{CongestionControl, Priority};
+
+/// The Zenoh bridge of one robot: its topics out to the network, setpoints in.
+///
+/// Example: reckon-bridge --robot-id robot1 --config /etc/reckon/robot.toml   ([bridge] table)
+#[derive(Debug, Parser)]
+#[command(name = "reckon-bridge", version)]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// The daemon's configuration, whose [bridge] table says what to forward (defaults
+    /// without it: the pose at 10 Hz, sensors and compass at 2 Hz, the daemon's status and
+    /// events; setpoints in).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// This robot's id, the second chunk of its keys: reckon/<robot-id>/<topic>.
+    #[arg(long, env = "RECKON_ROBOT_ID")]
+    robot_id: String,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+fn main() {
+    reckon_kit::build_info::answer_query();
+    reckon_kit::logging::init();
+    let args = Args::parse();
+    if let Err(error) = run(&args) {
+        tracing::error!("{error:#}");
+        std::process::exit(1);
+    }
+}
+
+/// Counters of one outgoing topic.
+#[derive(Debug, Default)]
+struct OutStats {
+    forwarded: AtomicU64,
+    skipped: AtomicU64,
+    failed: AtomicU64,
+}
+
+/// Counters of the incoming commands.
+#[derive(Debug, Default)]
+struct InStats {
+    received: AtomicU64,
+    published: AtomicU64,
+    rejected: AtomicU64,
+    limited: AtomicU64,
+    last_rejection: Mutex<String>,
+}
+
+/// A subscriber of any topic, as the bridge forwards it.
+trait Forward {
+    fn listener(&self) -> &Listener<Ipc>;
+    /// Every queued sample, within the rate limit.
+    fn forward_each(&self, sender: &mut Sender, now_ns: u64);
+    /// Only the newest queued sample.
+    fn forward_newest(&self, sender: &mut Sender, now_ns: u64);
+}
+
+/// The Zenoh side of one outgoing topic.
+struct Sender {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    limit: RateLimit,
+    envelope: Envelope,
+    stats: Arc<OutStats>,
+    last_warning_ns: u64,
+}
+
+impl Sender {
+    /// Sends one sample; a failure is counted (and logged every 10 s), never fatal.
+    fn put<T: Sample>(&mut self, sample: &T, now_ns: u64) {
+        let payload = self.envelope.payload(sample).to_vec();
+        match self
+            .publisher
+            .put(payload)
+            .attachment(self.envelope.attachment().to_vec())
+            .wait()
+        {
+            Ok(()) => {
+                self.stats.forwarded.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(error) => {
+                self.stats.failed.fetch_add(1, Ordering::Relaxed);
+                if now_ns.saturating_sub(self.last_warning_ns) > 10_000_000_000 {
+                    self.last_warning_ns = now_ns;
+                    tracing::warn!(
+                        "sending {} to Zenoh failed: {error}",
+                        self.publisher.key_expr()
+                    );
+                }
+            }
+        }
+    }
+}
+
+impl<T: Sample> Forward for TopicSubscriber<T> {
+    fn listener(&self) -> &Listener<Ipc> {
+        TopicSubscriber::listener(self)
+    }
+
+    fn forward_each(&self, sender: &mut Sender, now_ns: u64) {
+        let result = self.drain(|sample| {
+            if sender.limit.admit(now_ns) {
+                sender.put(sample, now_ns);
+            } else {
+                sender.stats.skipped.fetch_add(1, Ordering::Relaxed);
+            }
+        });
+        if let Err(error) = result {
+            tracing::warn!("{error:#}");
+        }
+    }
+
+    fn forward_newest(&self, sender: &mut Sender, now_ns: u64) {
+        let mut newest = None;
+        let mut count = 0u64;
+        if let Err(error) = self.drain(|sample| {
+            newest = Some(*sample);
+            count += 1;
+        }) {
+            tracing::warn!("{error:#}");
+        }
+        if let Some(sample) = newest {
+            sender
+                .stats
+                .skipped
+                .fetch_add(count.saturating_sub(1), Ordering::Relaxed);
+            sender.put(&sample, now_ns);
+        }
+    }
+}
+
+struct MakeForwarder<'a> {
+    node: &'a IpcNode,
+    session: &'a zenoh::Session,
+    robot: &'a str,
+    route: Route,
+    stats: Arc<OutStats>,
+}
+
+impl TopicVisitor for MakeForwarder<'_> {
+    type Output = anyhow::Result<(Box<dyn Forward>, Sender)>;
+    fn visit<T: Sample>(self, topic: &'static Topic) -> Self::Output {
+        let downsampled = rate::downsampled(topic, self.route.max_rate_hz);
+        let options = if downsampled {
+            SubscriberOptions::LATEST
+        } else {
+            SubscriberOptions {
+                buffer_size: topic.history_depth.clamp(8, 64),
+                history: 0,
+            }
+        };
+        let subscriber = TopicSubscriber::<T>::new(self.node, topic, options)?;
+        let key = keys::topic_key(self.robot, topic.name);
+        let priority = if topic.rate_hz > 0.0 {
+            Priority::Data
+        } else {
+            Priority::DataHigh
+        };
+        let publisher = self
+            .session
+            .declare_publisher(key.clone())
+            .congestion_control(CongestionControl::Drop)
+            .priority(priority)
+            .wait()
+            .map_err(|e| anyhow!("declaring the Zenoh publisher {key}: {e}"))?;
+        let sender = Sender {
+            publisher,
+            // A downsampled topic is paced by its timer.
+            limit: RateLimit::new(if downsampled {
+                0.0
+            } else {
+                self.route.max_rate_hz
+            }),
+            envelope: Envelope::new(),
+            stats: self.stats,
+            last_warning_ns: 0,
+        };
+        Ok((Box::new(subscriber), sender))
+    }
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    keys::validate_robot_id(&args.robot_id).map_err(|e| anyhow!("--robot-id: {e}"))?;
+    let robot = args.robot_id.as_str();
+    let settings = config::load(args.config.as_deref())?;
+    let prefix = args.common.prefix()?;
+    let options = args.zenoh.over(&settings.config);
+    let session = session::open(&options)?;
+    let node = IpcNode::new(&prefix, "bridge")?;
+    let mut heartbeat = HeartbeatPublisher::new(&node, "bridge")?;
+
+    let mut forwarders: Vec<(Box<dyn Forward>, bool)> = Vec::new();
+    let mut senders: Vec<Sender> = Vec::new();
+    let mut out_stats = Vec::new();
+    for route in &settings.out {
+        let stats = Arc::new(OutStats::default());
+        out_stats.push((*route, Arc::clone(&stats)));
+        let (forwarder, sender) = registry::visit(
+            route.topic,
+            MakeForwarder {
+                node: &node,
+                session: &session,
+                robot,
+                route: *route,
+                stats,
+            },
+        )?;
+        forwarders.push((forwarder, rate::downsampled(route.topic, route.max_rate_hz)));
+        senders.push(sender);
+    }
+
+    let in_stats: Vec<(Route, Arc<InStats>)> = settings
+        .inbound
+        .iter()
+        .map(|route| (*route, Arc::new(InStats::default())))
+        .collect();
+    let validity_ns = settings.config.command_validity_ms * 1_000_000;
+    for (route, stats) in &in_stats {
+        let (prefix, session, robot, route, stats) = (
+            prefix.clone(),
+            session.clone(),
+            robot.to_string(),
+            *route,
+            Arc::clone(stats),
+        );
+        std::thread::Builder::new()
+            .name("bridge-in".into())
+            .spawn(move || {
+                if let Err(error) = inbound(&prefix, &session, &robot, route, validity_ns, &stats) {
+                    tracing::error!("commands from the network: {error:#}");
+                    std::process::exit(1);
+                }
+            })
+            .context("starting the command thread")?;
+    }
+
+    let info = {
+        let robot = robot.to_string();
+        let command_validity_ms = settings.config.command_validity_ms;
+        let options = options.clone();
+        move || info_json(&robot, command_validity_ms, &options, &out_stats, &in_stats)
+    };
+    let info_key = keys::info_key(robot);
+    let _queryable = session
+        .declare_queryable(info_key.clone())
+        .callback(move |query| {
+            let reply = info().to_string();
+            if let Err(error) = query.reply(info_key.clone(), reply).wait() {
+                tracing::debug!("answering an info query: {error}");
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("declaring the info queryable: {e}"))?;
+    let token = session
+        .liveliness()
+        .declare_token(keys::alive_key(robot))
+        .wait()
+        .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
+    tracing::info!(
+        robot,
+        zenoh_id = %session.zid(),
+        out = settings.out.len(),
+        "bridge running: connect {:?}, listen {:?}, multicast {}",
+        options.connect,
+        options.listen,
+        options.multicast
+    );
+
+    let waitset = node.waitset()?;
+    let mut guards = Vec::new();
+    for (forwarder, downsampled) in &forwarders {
+        // Not the route's own period: the guards only tell which forwarder woke.
+        let guard = if *downsampled {
+            None
+        } else {
+            Some(
+                waitset
+                    .attach_notification(forwarder.listener())
+                    .map_err(|e| anyhow!("{e:?}"))?,
+            )
+        };
+        guards.push(guard);
+    }
+    let mut tickers = Vec::new();
+    for (route, (_, downsampled)) in settings.out.iter().zip(&forwarders) {
+        tickers.push(if *downsampled {
+            let period = Duration::from_secs_f64(1.0 / route.max_rate_hz);
+            Some(
+                waitset
+                    .attach_interval(period)
+                    .map_err(|e| anyhow!("{e:?}"))?,
+            )
+        } else {
+            None
+        });
+    }
+    let beat = waitset
+        .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
+        .map_err(|e| anyhow!("{e:?}"))?;
+    heartbeat.beat_or_warn(heartbeat_state::RUNNING);
+    loop {
+        let result = waitset.wait_and_process_once(|id| {
+            let now_ns = reckon_kit::monotonic_ns();
+            for (index, ((forwarder, _), sender)) in forwarders.iter().zip(&mut senders).enumerate()
+            {
+                if guards[index]
+                    .as_ref()
+                    .is_some_and(|guard| id.has_event_from(guard))
+                {
+                    forwarder.forward_each(sender, now_ns);
+                }
+                if tickers[index]
+                    .as_ref()
+                    .is_some_and(|ticker| id.has_event_from(ticker))
+                {
+                    forwarder.forward_newest(sender, now_ns);
+                }
+            }
+            if id.has_event_from(&beat) {
+                heartbeat.beat_or_warn(heartbeat_state::RUNNING);
+            }
+            CallbackProgression::Continue
+        });
+        if !reckon_kit::node::keep_running(result)? {
+            break;
+        }
+    }
+    // Leave at once, so ground stations see it now rather than at a timeout.
+    drop(token);
+    let _ = session.close().wait();
+    heartbeat.beat_or_warn(heartbeat_state::STOPPING);
+    Ok(())
+}
+
+/// Publishes remote setpoints into shared memory.
+fn inbound(
+    prefix: &Prefix,
+    session: &zenoh::Session,
+    robot: &str,
+    route: Route,
+    validity_ns: u64,
+    stats: &InStats,
+) -> anyhow::Result<()> {
+    let node = IpcNode::new(prefix, "bridge-in")?;
+    let mut publisher = TopicPublisher::<HeadingSetpoint>::new(&node, route.topic)?;
+    let key = keys::topic_key(robot, route.topic.name);
+    let subscriber = session
+        .declare_subscriber(key.clone())
+        .wait()
+        .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+    let mut limit = RateLimit::new(route.max_rate_hz);
+    let envelope = Envelope::new();
+    let mut last_warning_ns = 0;
+    while let Ok(sample) = subscriber.recv() {
+        stats.received.fetch_add(1, Ordering::Relaxed);
+        let now_ns = reckon_kit::monotonic_ns();
+        let payload = sample.payload().to_bytes();
+        let attachment = sample.attachment().map(|a| a.to_bytes());
+        match envelope.open::<HeadingSetpoint>(&payload, attachment.as_deref()) {
+            Err(rejected) => {
+                stats.rejected.fetch_add(1, Ordering::Relaxed);
+                let text = format!("{key}: {rejected}");
+                if now_ns.saturating_sub(last_warning_ns) > 10_000_000_000 {
+                    last_warning_ns = now_ns;
+                    tracing::warn!("refused a command: {text}");
+                }
+                if let Ok(mut last) = stats.last_rejection.lock() {
+                    *last = text;
+                }
+            }
+            Ok(_) if !limit.admit(now_ns) => {
+                stats.limited.fetch_add(1, Ordering::Relaxed);
+            }
+            Ok(remote) => {
+                publisher.publish(command::localise(&remote, now_ns, validity_ns), now_ns)?;
+                stats.published.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn info_json(
+    robot: &str,
+    command_validity_ms: u64,
+    options: &session::SessionOptions,
+    out: &[(Route, Arc<OutStats>)],
+    inbound: &[(Route, Arc<InStats>)],
+) -> serde_json::Value {
+    let load = |counter: &AtomicU64| counter.load(Ordering::Relaxed);
+    serde_json::json!({
+        "robot": robot,
+        "pid": std::process::id(),
+        "version": env!("CARGO_PKG_VERSION"),
+        "layout_fingerprint": format!("{:016x}", reckon_ipc_types::layout_fingerprint()),
+        "command_validity_ms": command_validity_ms,
+        "connect": options.connect,
+        "listen": options.listen,
+        "multicast": options.multicast,
+        "out": out.iter().map(|(route, stats)| serde_json::json!({
+            "topic": route.topic.name,
+            "max_rate_hz": route.max_rate_hz,
+            "mode": if rate::downsampled(route.topic, route.max_rate_hz) { "newest on a timer" } else { "each sample" },
+            "forwarded": load(&stats.forwarded),
+            "skipped": load(&stats.skipped),
+            "failed": load(&stats.failed),
+        })).collect::<Vec<_>>(),
+        "in": inbound.iter().map(|(route, stats)| serde_json::json!({
+            "topic": route.topic.name,
+            "max_rate_hz": route.max_rate_hz,
+            "received": load(&stats.received),
+            "published": load(&stats.published),
+            "rejected": load(&stats.rejected),
+            "limited": load(&stats.limited),
+            "last_rejection": stats.last_rejection.lock().map(|s| s.clone()).unwrap_or_default(),
+        })).collect::<Vec<_>>(),
+    })
+}

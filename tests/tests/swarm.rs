@@ -1,0 +1,403 @@
+//! Several robots and a ground station over Zenoh on loopback: `reckon up --robots 3` (three
+//! simulated stacks, each with its bridge) and `reckon swarm --json` as the ground station.
+//! The station sees the three poses update; a setpoint sent to one robot turns only that
+//! one; killing a robot's bridge or its whole stack shows it lost within 2 s and recovered
+//! when it returns. A second test freezes the ground station (a dead network: the robot must
+//! not notice) and then a robot's bridge (silence, not a closed session).
+
+use reckon_tests::Harness;
+use serde_json::Value;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Loss must show within this.
+const LOST_WITHIN_NS: u64 = 2_000_000_000;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}
+
+/// Zenoh on loopback only: no multicast, listen on 127.0.0.1, reach the station at `port`.
+fn loopback(command: &mut Command, port: u16) {
+    loopback_with(command, port, "")
+}
+
+/// [`loopback`], with endpoint settings (`#so_sndbuf=…`) on the connection to the station.
+fn loopback_with(command: &mut Command, port: u16, settings: &str) {
+    command
+        .env(
+            "RECKON_ZENOH_CONNECT",
+            format!("tcp/127.0.0.1:{port}{settings}"),
+        )
+        .env("RECKON_ZENOH_LISTEN", "tcp/127.0.0.1:0")
+        .env("RECKON_ZENOH_NO_MULTICAST", "true");
+}
+
+/// The ground station: `reckon swarm --json`, read line by line.
+struct Station {
+    lines: reckon_tests::Lines,
+    pid: u32,
+    events: Vec<Value>,
+    snapshot: Value,
+}
+
+impl Station {
+    fn start(harness: &Harness, port: u16) -> Self {
+        Self::start_with(harness, port, "")
+    }
+
+    fn start_with(harness: &Harness, port: u16, settings: &str) -> Self {
+        let mut command = harness.command("reckon");
+        command.args([
+            "swarm",
+            "--json",
+            "--refresh-ms",
+            "100",
+            "--no-multicast",
+            "--listen",
+            &format!("tcp/127.0.0.1:{port}{settings}"),
+        ]);
+        let (pid, lines) = harness.spawn_with_stdout(command);
+        Self {
+            lines,
+            pid,
+            events: Vec::new(),
+            snapshot: Value::Null,
+        }
+    }
+
+    /// Reads lines until `condition` holds on the station's state, or `timeout`.
+    fn wait(&mut self, timeout: Duration, mut condition: impl FnMut(&Self) -> bool) -> bool {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if condition(self) {
+                return true;
+            }
+            if let Some(line) = self.lines.next_line(Duration::from_millis(200)) {
+                let value: Value = serde_json::from_str(&line)
+                    .unwrap_or_else(|e| panic!("not JSON from reckon swarm: {line}: {e}"));
+                if value.get("event").is_some() {
+                    self.events.push(value);
+                } else {
+                    self.snapshot = value;
+                }
+            }
+        }
+        condition(self)
+    }
+
+    fn robot(&self, id: &str) -> Option<&Value> {
+        self.snapshot["robots"]
+            .as_array()?
+            .iter()
+            .find(|r| r["robot"] == id)
+    }
+
+    fn field(&self, id: &str, field: &str) -> Option<f64> {
+        self.robot(id)?[field].as_f64()
+    }
+
+    /// The first `kind` event of `robot` at or after `since_ns`.
+    fn event(&self, robot: &str, kind: &str, since_ns: u64) -> Option<&Value> {
+        self.events.iter().find(|e| {
+            e["robot"] == robot && e["event"] == kind && e["at_ns"].as_u64() >= Some(since_ns)
+        })
+    }
+}
+
+fn robot_status(harness: &Harness, robot_prefix: &str) -> Option<Value> {
+    let mut command = harness.command("reckon");
+    command
+        .env("RECKON_PREFIX", robot_prefix)
+        .args(["status", "--json"]);
+    let output = harness.run(command);
+    serde_json::from_str(String::from_utf8_lossy(&output.stdout).trim()).ok()
+}
+
+fn service_pid(status: &Value, service: &str) -> Option<u32> {
+    status["services"]
+        .as_array()?
+        .iter()
+        .find(|s| s["name"] == service && s["state"] == "running")
+        .and_then(|s| s["pid"].as_u64())
+        .map(|pid| pid as u32)
+}
+
+/// Waits for a lost event of `robot` after `killed_ns`, checks it came within 2 s, then waits
+/// for the robot to be recovered. Returns (lost after, recovered after) [s].
+fn lost_then_recovered(
+    station: &mut Station,
+    robot: &str,
+    killed_ns: u64,
+    recover_within: Duration,
+) -> (f64, f64) {
+    let seen = station.wait(Duration::from_secs(5), |s| {
+        s.event(robot, "lost", killed_ns).is_some()
+    });
+    assert!(seen, "{robot} not shown lost; events: {:?}", station.events);
+    let lost_ns = station.event(robot, "lost", killed_ns).unwrap()["at_ns"]
+        .as_u64()
+        .unwrap();
+    assert!(
+        lost_ns - killed_ns <= LOST_WITHIN_NS,
+        "{robot} shown lost {:.2} s after the kill",
+        (lost_ns - killed_ns) as f64 / 1e9
+    );
+    let back = station.wait(recover_within, |s| {
+        s.event(robot, "recovered", lost_ns).is_some()
+    });
+    assert!(back, "{robot} not recovered; events: {:?}", station.events);
+    let recovered_ns = station.event(robot, "recovered", lost_ns).unwrap()["at_ns"]
+        .as_u64()
+        .unwrap();
+    (
+        (lost_ns - killed_ns) as f64 / 1e9,
+        (recovered_ns - killed_ns) as f64 / 1e9,
+    )
+}
+
+#[test]
+fn three_robots_and_a_ground_station_commands_losses_and_returns() {
+    let harness = Harness::new("swarm", Duration::from_secs(180));
+    let port = free_port();
+    let mut station = Station::start(&harness, port);
+
+    let mut up = harness.command("reckon");
+    up.args(["up", "--robots", "3"]);
+    loopback(&mut up, port);
+    let log = std::fs::File::create(harness.dir.join("up.log")).unwrap();
+    up.stdout(Stdio::from(log.try_clone().unwrap()))
+        .stderr(Stdio::from(log));
+    let launcher = harness.spawn(up);
+    let robots = ["sim1", "sim2", "sim3"];
+    let prefix_of = |robot: &str| format!("{}{robot}_", harness.prefix);
+
+    // All three seen, then each pose updates.
+    assert!(
+        station.wait(Duration::from_secs(60), |s| robots
+            .iter()
+            .all(|r| s.field(r, "pose_sequence").is_some())),
+        "not all robots seen: {}; up.log:\n{}",
+        station.snapshot,
+        std::fs::read_to_string(harness.dir.join("up.log")).unwrap_or_default()
+    );
+    let first: Vec<f64> = robots
+        .iter()
+        .map(|r| station.field(r, "pose_sequence").unwrap())
+        .collect();
+    assert!(
+        station.wait(Duration::from_secs(10), |s| robots.iter().zip(&first).all(
+            |(r, f)| s.field(r, "pose_sequence").unwrap_or(0.0) > *f + 5.0
+                && s.field(r, "battery_pct").is_some()
+        )),
+        "poses do not update: {}",
+        station.snapshot
+    );
+    for robot in robots {
+        let row = station.robot(robot).unwrap();
+        assert_eq!(row["state"], "ok", "{row}");
+        assert!(row["battery_pct"].as_f64().is_some(), "{row}");
+        assert!(row["services_up"].as_u64() >= Some(7), "{row}");
+    }
+    let yaw_before: Vec<f64> = robots
+        .iter()
+        .map(|r| station.field(r, "yaw_deg").unwrap())
+        .collect();
+
+    // The remote tools: status, list, hz.
+    let remote = |args: &[&str]| {
+        let mut command = harness.command("reckon");
+        command.args(args).args([
+            "--connect",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--listen",
+            "tcp/127.0.0.1:0",
+            "--no-multicast",
+        ]);
+        let output = harness.run(command);
+        let stdout = String::from_utf8_lossy(&output.stdout).to_string();
+        let stderr = String::from_utf8_lossy(&output.stderr).to_string();
+        assert!(output.status.success(), "reckon {args:?}: {stdout}{stderr}");
+        stdout
+    };
+    let status: Value =
+        serde_json::from_str(remote(&["status", "--remote", "sim2", "--json"]).trim()).unwrap();
+    assert_eq!(status["robot"], "sim2");
+    assert!(service_pid(&status, "bridge").is_some(), "{status}");
+    let rate: Value = serde_json::from_str(
+        remote(&[
+            "hz",
+            "odometry/fused",
+            "--remote",
+            "sim1",
+            "--window-s",
+            "2",
+            "--json",
+        ])
+        .trim(),
+    )
+    .unwrap();
+    let rate_hz = rate["rate_hz"].as_f64().unwrap();
+    assert!(rate_hz > 3.0 && rate_hz < 12.0, "limited to 10 Hz: {rate}");
+
+    // A heading setpoint to sim2 only: turn in place to 90°.
+    let mut send = harness.command("reckon");
+    send.args([
+        "pub",
+        "control/setpoint",
+        r#"{"mode":2,"yaw_rad":1.5708}"#,
+        "--remote",
+        "sim2",
+        "--rate",
+        "5",
+        "--count",
+        "40",
+    ]);
+    loopback(&mut send, port);
+    harness.spawn(send);
+    let turned = station.wait(Duration::from_secs(25), |s| {
+        s.field("sim2", "yaw_deg")
+            .is_some_and(|yaw| (yaw - 90.0).abs() < 5.0)
+    });
+    assert!(turned, "sim2 did not turn to 90°: {}", station.snapshot);
+    for (robot, before) in [("sim1", yaw_before[0]), ("sim3", yaw_before[2])] {
+        let yaw = station.field(robot, "yaw_deg").unwrap();
+        assert!(
+            (yaw - before).abs() < 3.0,
+            "{robot} turned too: {before:.1}° -> {yaw:.1}°"
+        );
+    }
+    let listing = remote(&["list", "--remote", "sim2", "--json"]);
+    let info: Value = serde_json::from_str(listing.trim()).unwrap();
+    assert!(
+        info["in"][0]["published"].as_u64() > Some(0),
+        "the bridge counts the setpoints: {info}"
+    );
+    eprintln!(
+        "sim2 turned to {:.1}°; sim1 {:.1}°, sim3 {:.1}°",
+        station.field("sim2", "yaw_deg").unwrap(),
+        station.field("sim1", "yaw_deg").unwrap(),
+        station.field("sim3", "yaw_deg").unwrap()
+    );
+
+    // Kill sim1's bridge: its daemon restarts it.
+    let bridge = service_pid(
+        &robot_status(&harness, &prefix_of("sim1")).unwrap(),
+        "bridge",
+    )
+    .expect("sim1's bridge runs");
+    let killed_ns = reckon_kit::monotonic_ns();
+    harness.signal(bridge, nix::sys::signal::Signal::SIGKILL);
+    let (lost_s, back_s) =
+        lost_then_recovered(&mut station, "sim1", killed_ns, Duration::from_secs(20));
+    eprintln!("sim1's bridge killed: lost after {lost_s:.2} s, recovered after {back_s:.2} s");
+
+    // Kill all of sim3 (its daemon; the services die with it): `reckon up` starts it again.
+    let daemon = robot_status(&harness, &prefix_of("sim3")).unwrap()["daemon_pid"]
+        .as_u64()
+        .unwrap() as u32;
+    let killed_ns = reckon_kit::monotonic_ns();
+    harness.signal(daemon, nix::sys::signal::Signal::SIGKILL);
+    let (lost_s, back_s) =
+        lost_then_recovered(&mut station, "sim3", killed_ns, Duration::from_secs(60));
+    eprintln!("sim3's daemon killed: lost after {lost_s:.2} s, recovered after {back_s:.2} s");
+    let sequence = station.field("sim3", "pose_sequence").unwrap_or(0.0);
+    assert!(
+        station.wait(Duration::from_secs(30), |s| s
+            .field("sim3", "pose_sequence")
+            .is_some_and(|q| q > sequence + 5.0)),
+        "sim3's pose does not update after its return: {}",
+        station.snapshot
+    );
+    // The others were never lost.
+    assert!(
+        station.event("sim2", "lost", 0).is_none(),
+        "{:?}",
+        station.events
+    );
+
+    harness.signal(launcher, nix::sys::signal::Signal::SIGTERM);
+    assert!(
+        harness
+            .wait_exit(launcher, Duration::from_secs(30))
+            .is_some(),
+        "reckon up --robots did not stop on SIGTERM"
+    );
+    harness.signal(station.pid, nix::sys::signal::Signal::SIGTERM);
+}
+
+#[test]
+fn a_frozen_ground_station_does_not_hold_the_robot_back_and_a_frozen_bridge_is_lost() {
+    let harness = Harness::new("swarm_freeze", Duration::from_secs(120));
+    let port = free_port();
+    // Small socket buffers both ends: a station that stops reading fills them in about a
+    // second, after which the bridge's messages have nowhere to go.
+    let mut station = Station::start_with(&harness, port, "#so_rcvbuf=4096");
+    let mut up = harness.command("reckon");
+    up.args(["up", "--robots", "1", "--robot-name", "solo"]);
+    loopback_with(&mut up, port, "#so_sndbuf=4096");
+    up.stdout(Stdio::null()).stderr(Stdio::null());
+    harness.spawn(up);
+    let robot_prefix = format!("{}solo1_", harness.prefix);
+    assert!(
+        station.wait(Duration::from_secs(45), |s| s
+            .field("solo1", "pose_sequence")
+            .is_some()),
+        "solo1 not seen: {}",
+        station.snapshot
+    );
+
+    // The station freezes (its socket stops reading: a dead network) for 6 s, under Zenoh's
+    // 10 s lease. The robot's pose must keep coming at its rate, and the bridge must not hang
+    // (the daemon would restart it); afterwards the station sees the robot again.
+    harness.signal(station.pid, nix::sys::signal::Signal::SIGSTOP);
+    let mut hz = harness.command("reckon");
+    hz.env("RECKON_PREFIX", &robot_prefix).args([
+        "hz",
+        "odometry/fused",
+        "--window-s",
+        "6",
+        "--json",
+    ]);
+    let output = harness.run(hz);
+    harness.signal(station.pid, nix::sys::signal::Signal::SIGCONT);
+    let thawed_ns = reckon_kit::monotonic_ns();
+    let local: Value = serde_json::from_slice(&output.stdout)
+        .unwrap_or_else(|_| panic!("reckon hz: {}", String::from_utf8_lossy(&output.stderr)));
+    assert_eq!(local["gaps"], 0, "{local}");
+    assert!(local["rate_hz"].as_f64().unwrap() > 50.0, "{local}");
+    let status = robot_status(&harness, &robot_prefix).unwrap();
+    let bridge = status["services"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == "bridge")
+        .unwrap()
+        .clone();
+    assert_eq!(bridge["restarts"], 0, "the bridge hung: {bridge}");
+    assert!(
+        station.wait(Duration::from_secs(10), |s| s.robot("solo1").is_some_and(
+            |r| r["state"] == "ok" && r["last_seen_s"].as_f64() < Some(0.5)
+        ) && s.snapshot["at_ns"]
+            .as_u64()
+            > Some(thawed_ns + 1_000_000_000)),
+        "the station does not see solo1 again: {}",
+        station.snapshot
+    );
+    eprintln!("station frozen 6 s: the robot's pose {local}");
+
+    // The bridge freezes: nothing heard (its session stays open), then the daemon kills the
+    // hung bridge and starts a new one.
+    let pid = service_pid(&status, "bridge").unwrap();
+    let frozen_ns = reckon_kit::monotonic_ns();
+    harness.signal(pid, nix::sys::signal::Signal::SIGSTOP);
+    let (lost_s, back_s) =
+        lost_then_recovered(&mut station, "solo1", frozen_ns, Duration::from_secs(20));
+    let reason = station.event("solo1", "lost", frozen_ns).unwrap()["detail"].clone();
+    eprintln!(
+        "solo1's bridge frozen: lost after {lost_s:.2} s ({reason}), recovered after {back_s:.2} s"
+    );
+}

@@ -1,0 +1,455 @@
+//! The remote side of `reckon list|echo|hz|status|pub --remote [ROBOT]`: the same commands on
+//! robots reached over Zenoh through their bridges (`reckon/<robot>/<topic>`), from a ground
+//! station or another robot.
+
+use anyhow::{Context, anyhow, bail};
+use reckon_bridge::keys;
+use reckon_bridge::session::ZenohArgs;
+use reckon_bridge::wire::Envelope;
+use reckon_ipc_types::registry::TopicVisitor;
+use reckon_ipc_types::{DaemonStatus, Sample, Topic, registry};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// How long `--remote` without a robot listens for robots to answer.
+pub const DISCOVERY: Duration = Duration::from_secs(2);
+
+/// `*` or a valid robot id; a topic given where the robot goes gets a hint.
+pub fn selector(robot: &str) -> anyhow::Result<&str> {
+    if robot == "*" {
+        return Ok(robot);
+    }
+    if robot.contains('/') {
+        bail!(
+            "--remote {robot:?}: robot ids have no '/'; to mean every robot, put --remote after the topic or write --remote='*'"
+        );
+    }
+    keys::validate_robot_id(robot).map_err(|e| anyhow!("--remote: {e}"))?;
+    Ok(robot)
+}
+
+/// Opens the ground station's Zenoh session.
+pub fn open(zenoh: &ZenohArgs) -> anyhow::Result<zenoh::Session> {
+    reckon_bridge::session::open(&zenoh.options())
+}
+
+fn nobody(robot: &str, what: &str) -> anyhow::Error {
+    if robot == "*" {
+        anyhow!(
+            "no robot answered within {:.0} s ({what}): is a bridge running (`reckon up --robots N`, `reckon start bridge`) and reachable (multicast on this network, or --connect)?",
+            DISCOVERY.as_secs_f64()
+        )
+    } else {
+        anyhow!(
+            "robot {robot} did not answer ({what}): is its bridge running and reachable (multicast on this network, or --connect)?"
+        )
+    }
+}
+
+/// The bridges' info, by robot: asked until `robot` answered, or for [`DISCOVERY`].
+fn infos(
+    session: &zenoh::Session,
+    robot: &str,
+) -> anyhow::Result<BTreeMap<String, serde_json::Value>> {
+    let mut found = BTreeMap::new();
+    let end = Instant::now()
+        + if robot == "*" {
+            DISCOVERY
+        } else {
+            DISCOVERY * 2
+        };
+    while Instant::now() < end && (robot == "*" || found.is_empty()) {
+        let replies = session
+            .get(keys::info_key(robot))
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .map_err(|e| anyhow!("asking the bridges: {e}"))?;
+        let asked = Instant::now();
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                let text = sample
+                    .payload()
+                    .try_to_string()
+                    .unwrap_or_default()
+                    .to_string();
+                if let Ok(info) = serde_json::from_str::<serde_json::Value>(&text)
+                    && let Some(id) = info["robot"].as_str()
+                {
+                    found.insert(id.to_string(), info);
+                }
+            }
+        }
+        // Routes to robots appear as sessions connect: ask again after a pause.
+        std::thread::sleep(Duration::from_millis(300).saturating_sub(asked.elapsed()));
+    }
+    Ok(found)
+}
+
+/// `reckon list --remote [ROBOT]`: what each robot's bridge forwards, with its counters.
+pub fn list(robot: &str, json: bool, zenoh: &ZenohArgs) -> anyhow::Result<()> {
+    let robot = selector(robot)?;
+    let session = open(zenoh)?;
+    let infos = infos(&session, robot)?;
+    if infos.is_empty() {
+        return Err(nobody(robot, "bridge info"));
+    }
+    let mut out = std::io::stdout().lock();
+    if !json {
+        writeln!(
+            out,
+            "{:<12} {:<26} {:<4} {:>11} {:<18} {:>10} {:>9} {:>8}",
+            "ROBOT", "TOPIC", "DIR", "MAX_RATE_HZ", "MODE", "FORWARDED", "SKIPPED", "REFUSED"
+        )?;
+    }
+    for (id, info) in &infos {
+        if json {
+            writeln!(out, "{info}")?;
+            continue;
+        }
+        for row in info["out"].as_array().into_iter().flatten() {
+            writeln!(
+                out,
+                "{:<12} {:<26} {:<4} {:>11} {:<18} {:>10} {:>9} {:>8}",
+                id,
+                row["topic"].as_str().unwrap_or("?"),
+                "out",
+                rate_text(&row["max_rate_hz"]),
+                row["mode"].as_str().unwrap_or(""),
+                row["forwarded"].to_string(),
+                row["skipped"].to_string(),
+                "-"
+            )?;
+        }
+        for row in info["in"].as_array().into_iter().flatten() {
+            writeln!(
+                out,
+                "{:<12} {:<26} {:<4} {:>11} {:<18} {:>10} {:>9} {:>8}",
+                id,
+                row["topic"].as_str().unwrap_or("?"),
+                "in",
+                rate_text(&row["max_rate_hz"]),
+                "command",
+                row["published"].to_string(),
+                row["limited"].to_string(),
+                row["rejected"].to_string()
+            )?;
+        }
+    }
+    Ok(())
+}
+
+fn rate_text(value: &serde_json::Value) -> String {
+    match value.as_f64() {
+        Some(rate) if rate > 0.0 => format!("{rate}"),
+        _ => "every".into(),
+    }
+}
+
+/// `reckon status --remote [ROBOT]`: each robot's daemon status.
+pub fn status(robot: &str, json: bool, zenoh: &ZenohArgs) -> anyhow::Result<()> {
+    let robot = selector(robot)?;
+    let session = open(zenoh)?;
+    let subscriber = session
+        .declare_subscriber(keys::topic_key(robot, registry::DAEMON_STATUS.name))
+        .wait()
+        .map_err(|e| anyhow!("subscribing: {e}"))?;
+    let envelope = Envelope::new();
+    let mut found: BTreeMap<String, DaemonStatus> = BTreeMap::new();
+    let end = Instant::now()
+        + if robot == "*" {
+            DISCOVERY
+        } else {
+            DISCOVERY * 2
+        };
+    while Instant::now() < end && (robot == "*" || found.is_empty()) {
+        let left = end.saturating_duration_since(Instant::now());
+        let Ok(Some(sample)) = subscriber.recv_timeout(left) else {
+            break;
+        };
+        let key = sample.key_expr().as_str().to_string();
+        let payload = sample.payload().to_bytes();
+        let attachment = sample.attachment().map(|a| a.to_bytes());
+        if let Some((id, _)) = keys::parse_topic_key(&key) {
+            match envelope.open::<DaemonStatus>(&payload, attachment.as_deref()) {
+                Ok(status) => {
+                    found.insert(id.to_string(), status);
+                }
+                Err(rejected) => eprintln!("reckon: {key}: {rejected}"),
+            }
+        }
+    }
+    if found.is_empty() {
+        return Err(nobody(robot, "daemon/status"));
+    }
+    for (id, status) in &found {
+        if json {
+            let mut value = crate::stack::status_json(status);
+            value["robot"] = id.as_str().into();
+            println!("{value}");
+        } else {
+            println!("robot {id}: reckond pid {}", status.daemon_pid);
+            crate::stack::print_status_table(status);
+            println!();
+        }
+    }
+    Ok(())
+}
+
+/// A received message as a sample of `T`, with its robot.
+fn take<T: Sample>(
+    envelope: &Envelope,
+    sample: &zenoh::sample::Sample,
+    warned: &mut Vec<String>,
+) -> Option<(String, T)> {
+    let key = sample.key_expr().as_str();
+    let (robot, _) = keys::parse_topic_key(key)?;
+    let payload = sample.payload().to_bytes();
+    let attachment = sample.attachment().map(|a| a.to_bytes());
+    match envelope.open::<T>(&payload, attachment.as_deref()) {
+        Ok(value) => Some((robot.to_string(), value)),
+        Err(rejected) => {
+            if !warned.iter().any(|w| w == robot) {
+                eprintln!("reckon: refusing {key}: {rejected}");
+                warned.push(robot.to_string());
+            }
+            None
+        }
+    }
+}
+
+/// `reckon echo TOPIC --remote [ROBOT]`.
+pub struct Echo<'a> {
+    pub robot: &'a str,
+    pub json: bool,
+    pub count: Option<u64>,
+    pub timeout: Duration,
+    pub zenoh: &'a ZenohArgs,
+}
+
+impl TopicVisitor for Echo<'_> {
+    type Output = anyhow::Result<()>;
+    fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
+        let robot = selector(self.robot)?;
+        let session = open(self.zenoh)?;
+        let key = keys::topic_key(robot, topic.name);
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .wait()
+            .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+        let envelope = Envelope::new();
+        let mut warned = Vec::new();
+        let limit = self.count.unwrap_or(u64::MAX);
+        let mut printed = 0;
+        let mut out = std::io::stdout().lock();
+        while printed < limit {
+            let sample = match subscriber.recv_timeout(self.timeout) {
+                Ok(Some(sample)) => sample,
+                Ok(None) => bail!(
+                    "nothing on {key} for {:.1} s (is the topic in the bridge's `out` list? see `reckon list --remote`)",
+                    self.timeout.as_secs_f64()
+                ),
+                Err(error) => bail!("receiving {key}: {error}"),
+            };
+            let Some((robot, value)) = take::<T>(&envelope, &sample, &mut warned) else {
+                continue;
+            };
+            let result = (|| -> anyhow::Result<()> {
+                if self.json {
+                    let mut object = serde_json::json!({"robot": robot});
+                    if let (Some(map), serde_json::Value::Object(fields)) =
+                        (object.as_object_mut(), serde_json::to_value(value)?)
+                    {
+                        map.extend(fields);
+                    }
+                    writeln!(out, "{object}")?;
+                } else {
+                    writeln!(
+                        out,
+                        "--- {robot} {} #{}",
+                        topic.name,
+                        value.header().sequence
+                    )?;
+                    crate::inspect::write_readable(&mut out, &serde_json::to_value(value)?, 0)?;
+                }
+                out.flush()?;
+                Ok(())
+            })();
+            if let Err(error) = result {
+                if error
+                    .downcast_ref::<std::io::Error>()
+                    .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
+                {
+                    return Ok(());
+                }
+                return Err(error);
+            }
+            printed += 1;
+        }
+        Ok(())
+    }
+}
+
+/// `reckon hz TOPIC --remote [ROBOT]`: the rate each robot's samples arrive at here.
+pub struct Hz<'a> {
+    pub robot: &'a str,
+    pub window: Duration,
+    pub json: bool,
+    pub zenoh: &'a ZenohArgs,
+}
+
+#[derive(Default)]
+struct Arrivals {
+    received_ns: Vec<u64>,
+    last_sequence: Option<u64>,
+    skipped: u64,
+}
+
+impl TopicVisitor for Hz<'_> {
+    type Output = anyhow::Result<()>;
+    fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
+        let robot = selector(self.robot)?;
+        let session = open(self.zenoh)?;
+        let key = keys::topic_key(robot, topic.name);
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .wait()
+            .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+        let envelope = Envelope::new();
+        let mut warned = Vec::new();
+        let mut robots: BTreeMap<String, Arrivals> = BTreeMap::new();
+        let end = Instant::now() + self.window;
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            let Ok(Some(sample)) = subscriber.recv_timeout(left) else {
+                break;
+            };
+            let now_ns = reckon_kit::monotonic_ns();
+            if let Some((id, value)) = take::<T>(&envelope, &sample, &mut warned) {
+                let arrivals = robots.entry(id).or_default();
+                arrivals.received_ns.push(now_ns);
+                let sequence = value.header().sequence;
+                if let Some(previous) = arrivals.last_sequence.replace(sequence)
+                    && sequence > previous + 1
+                {
+                    arrivals.skipped += sequence - previous - 1;
+                }
+            }
+        }
+        if robots.is_empty() {
+            bail!(
+                "nothing on {key} in {:.1} s (is the topic in the bridge's `out` list? see `reckon list --remote`)",
+                self.window.as_secs_f64()
+            );
+        }
+        for (id, arrivals) in &robots {
+            let stamps = &arrivals.received_ns;
+            let span_s = if stamps.len() > 1 {
+                (stamps[stamps.len() - 1] - stamps[0]) as f64 / 1e9
+            } else {
+                0.0
+            };
+            let rate = if span_s > 0.0 {
+                (stamps.len() - 1) as f64 / span_s
+            } else {
+                0.0
+            };
+            if self.json {
+                println!(
+                    "{}",
+                    serde_json::json!({"robot": id, "topic": topic.name, "samples": stamps.len(), "rate_hz": rate, "skipped_by_sequence": arrivals.skipped})
+                );
+            } else {
+                println!(
+                    "{id} {}: {rate:.2} Hz at this station over {} samples; {} not received by sequence (the bridge's rate limit skips some by design)",
+                    topic.name,
+                    stamps.len(),
+                    arrivals.skipped
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `reckon pub TOPIC JSON --remote ROBOT`: commands over the network.
+pub struct Publish<'a> {
+    pub robot: &'a str,
+    pub json: &'a str,
+    pub rate: f64,
+    pub count: Option<u64>,
+    pub zenoh: &'a ZenohArgs,
+}
+
+impl TopicVisitor for Publish<'_> {
+    type Output = anyhow::Result<()>;
+    fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
+        let robot = selector(self.robot)?;
+        if !reckon_bridge::config::COMMAND_TOPICS.contains(&topic) {
+            bail!(
+                "{} cannot be sent to a robot over the network; bridges accept {}",
+                topic.name,
+                reckon_bridge::config::COMMAND_TOPICS
+                    .iter()
+                    .map(|t| t.name)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+        let mut sample: T = serde_json::from_str(self.json)
+            .with_context(|| format!("the JSON does not fit {} ({})", topic.name, T::TYPE_NAME))?;
+        if !(self.rate > 0.0 && self.rate <= 1000.0) {
+            bail!("--rate must be in (0, 1000], got {}", self.rate);
+        }
+        let session = open(self.zenoh)?;
+        let key = keys::topic_key(robot, topic.name);
+        let publisher = session
+            .declare_publisher(key.clone())
+            .wait()
+            .map_err(|e| anyhow!("declaring {key}: {e}"))?;
+        // A message sent before a route to the robot exists reaches nobody: wait for it.
+        let ready_by = Instant::now() + DISCOVERY * 2;
+        loop {
+            let matching = publisher
+                .matching_status()
+                .wait()
+                .map_err(|e| anyhow!("{e}"))?
+                .matching();
+            if matching {
+                break;
+            }
+            if Instant::now() > ready_by {
+                return Err(nobody(robot, &format!("nobody subscribes to {key}")));
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let envelope = Envelope::new();
+        let period = Duration::from_secs_f64(1.0 / self.rate);
+        let limit = self.count.unwrap_or(u64::MAX);
+        let stop = reckon_kit::signals::StopFlag::install()?;
+        let mut sequence = 0;
+        let mut next = Instant::now();
+        while sequence < limit && !stop.is_set() {
+            sequence += 1;
+            let now_ns = reckon_kit::monotonic_ns();
+            *sample.header_mut() = reckon_ipc_types::SampleHeader {
+                sequence,
+                acquired_ns: now_ns,
+                published_ns: now_ns,
+            };
+            publisher
+                .put(envelope.payload(&sample).to_vec())
+                .attachment(envelope.attachment().to_vec())
+                .wait()
+                .map_err(|e| anyhow!("sending on {key}: {e}"))?;
+            next += period;
+            std::thread::sleep(next.saturating_duration_since(Instant::now()));
+        }
+        eprintln!("reckon: sent {sequence} samples to {key}");
+        Ok(())
+    }
+}
