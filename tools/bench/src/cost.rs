@@ -75,6 +75,15 @@ impl Drop for Daemon {
     }
 }
 
+/// What the daemon of [`whole_stack`] is started with beyond its embedded configuration.
+#[derive(Debug, Clone, Default)]
+pub struct StackExtras {
+    /// Arguments (e.g. `--enable bridge`).
+    pub args: Vec<String>,
+    /// Environment.
+    pub env: Vec<(String, String)>,
+}
+
 /// The whole simulator stack (`reckond` with its embedded configuration: simulator, serial
 /// driver, compass driver, estimator, controller, logger) with the robot driving, and
 /// `watchers` tools subscribed to every topic: each process's cost over `seconds`, and the
@@ -83,10 +92,17 @@ pub fn whole_stack(
     bin_dir: &Path,
     seconds: f64,
     watchers: usize,
+    extras: &StackExtras,
 ) -> anyhow::Result<(Vec<ProcessCost>, f64)> {
-    let prefix = format!("benchstack{}_{watchers}_", std::process::id());
+    let prefix = format!(
+        "benchstack{}_{watchers}_{}_",
+        std::process::id(),
+        extras.args.len()
+    );
     let daemon = Daemon {
         child: Command::new(bin_dir.join("reckond"))
+            .args(&extras.args)
+            .envs(extras.env.iter().map(|(k, v)| (k, v)))
             .env("RECKON_PREFIX", &prefix)
             .env("RUST_LOG", "warn")
             .stderr(std::process::Stdio::null())
@@ -251,7 +267,7 @@ pub fn logger_at(
 /// The Markdown section: the whole stack's cost, its growth with watchers, the logger at 10×.
 pub fn report(bin_dir: &Path, seconds: f64, samples: usize) -> anyhow::Result<String> {
     eprintln!("  the whole stack, {seconds:.0} s");
-    let (costs, _) = whole_stack(bin_dir, seconds, 0)?;
+    let (costs, _) = whole_stack(bin_dir, seconds, 0, &StackExtras::default())?;
     let total: f64 = costs.iter().map(|c| c.cpu_percent).sum();
     let without_sim: f64 = costs
         .iter()
@@ -274,7 +290,8 @@ pub fn report(bin_dir: &Path, seconds: f64, samples: usize) -> anyhow::Result<St
     for watchers in [0usize, 1, 4, 16] {
         eprintln!("  with {watchers} watchers");
         let latency = crate::pipeline::reckon_three_hops(bin_dir, samples / 2, watchers)?;
-        let (costs, tools_cpu) = whole_stack(bin_dir, seconds / 2.0, watchers)?;
+        let (costs, tools_cpu) =
+            whole_stack(bin_dir, seconds / 2.0, watchers, &StackExtras::default())?;
         let robot: f64 = costs
             .iter()
             .filter(|c| c.name != "reckon-sim")

@@ -2,6 +2,7 @@
 //! BENCHMARKS.md with the machine, the method and every figure.
 
 mod accuracy;
+mod bridge;
 mod control;
 mod cost;
 mod daemon;
@@ -49,7 +50,7 @@ enum Command {
         idle_s: f64,
     },
     /// Control-loop latency: reckon's three hops against Unix sockets, Zenoh and bare
-    /// iceoryx2 events (Zenoh with `--features zenoh`).
+    /// iceoryx2 events.
     Loop {
         /// Loops to time per pipeline.
         #[arg(long, default_value_t = 2000)]
@@ -63,6 +64,12 @@ enum Command {
         /// Loops to time per watcher count (half this).
         #[arg(long, default_value_t = 2000)]
         samples: usize,
+    },
+    /// The Zenoh bridge: publish → ground-station latency and the robot-side CPU of bridging.
+    Bridge {
+        /// Seconds of each of the three runs.
+        #[arg(long, default_value_t = 30.0)]
+        seconds: f64,
     },
     /// (internal) A relay of the loop comparison.
     #[command(hide = true)]
@@ -123,6 +130,7 @@ fn main() -> anyhow::Result<()> {
         Command::Cost { seconds, samples } => {
             println!("{}", cost::report(&bin_dir(), seconds, samples)?)
         }
+        Command::Bridge { seconds } => println!("{}", bridge::report(&bin_dir(), seconds)?),
         Command::Relay(args) => pipeline::relay(&args)?,
         Command::Watch => pipeline::watch()?,
         Command::All { write } => {
@@ -144,12 +152,14 @@ fn main() -> anyhow::Result<()> {
                 "[6/6] the whole stack's CPU and memory, growth with watchers, logger at 10×"
             );
             let cost = cost::report(&bin_dir(), 30.0, 2000)?;
+            eprintln!("[7/7] the Zenoh bridge: latency to a ground station, CPU of bridging");
+            let bridge = bridge::report(&bin_dir(), 30.0)?;
             let stamp = format!(
                 "{} UTC",
                 reckon_logger::files::utc_stamp(reckon_kit::clock::realtime_ns())
             );
             let report = format!(
-                "# reckon benchmarks\n\nWritten by `cargo run --release -p reckon-bench --features zenoh -- all` on {}. \
+                "# reckon benchmarks\n\nWritten by `cargo run --release -p reckon-bench -- all` on {}. \
 Machine: {}. These machines are shared and noisy: figures vary between runs; tests never assert them.\n\n\
 ## Estimator accuracy: the paper's Table I runs\n\n\
 `reckon-bench accuracy`: the simulator's physics and noise and the estimator core in one process, offline \
@@ -175,12 +185,13 @@ stamps CLOCK_MONOTONIC and writes the frame's last byte; `reckon-serial-driver` 
 `create2/sensors`; the benchmark's WaitSet wakes on the sample. Frames every 5 ms.\n\n{latency}\n\n\
 ## Supervision: restart latency and idle CPU\n\n{restart}\n\n\
 ## MCAP logger\n\n`reckon-bench logger`.\n\n{logger}\n\n\
-## Control-loop latency, side by side\n\n`reckon-bench loop` (Zenoh with `--features zenoh`). reckon: the real \
+## Control-loop latency, side by side\n\n`reckon-bench loop`. reckon: the real \
 serial driver, estimator and controller processes; the benchmark plays the robot on a pty, a frame every 15 ms. \
 The comparison pipelines carry the same three hops between three processes (the benchmark as source and sink, \
 two relays), each hop a message of the size of reckon's sample on it ({} / {} / {} bytes), a message every 15 ms; \
 the first 100 of each are warm-up and not counted.\n\n{pipeline}\n\n\
-## The whole stack's cost\n\n`reckon-bench cost`.\n\n{cost}\n",
+## The whole stack's cost\n\n`reckon-bench cost`.\n\n{cost}\n\n\
+## Zenoh bridge\n\n`reckon-bench bridge`.\n\n{bridge}\n",
                 stamp,
                 machine(),
                 pipeline::HOP_BYTES[0],

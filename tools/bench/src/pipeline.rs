@@ -7,7 +7,7 @@
 //!
 //! The same three hops between three processes (this one as source and sink, two relays
 //! spawned from this binary) over (a) Unix domain datagram sockets, (b) Zenoh pub/sub in peer
-//! mode on loopback (with `--features zenoh`) and (c) bare iceoryx2 events, the floor: a
+//! mode on loopback and (c) bare iceoryx2 events, the floor: a
 //! wake-up with no payload. Each relay blocks on its input and forwards a message of the size
 //! of the sample reckon sends on that hop.
 
@@ -458,38 +458,19 @@ fn event(
     .map_err(|e| anyhow::anyhow!("{e:?}"))
 }
 
-#[cfg(feature = "zenoh")]
+/// A peer on loopback (no multicast), listening on `port + listen`, connecting to the others.
 fn zenoh_session(port: u16, listen: u16, connect: &[u16]) -> anyhow::Result<zenoh::Session> {
-    use zenoh::Wait;
-    let mut config = zenoh::Config::default();
-    let set = |config: &mut zenoh::Config, key: &str, value: String| {
-        config
-            .insert_json5(key, &value)
-            .map_err(|e| anyhow::anyhow!("zenoh config {key}: {e}"))
-    };
-    set(&mut config, "mode", "\"peer\"".into())?;
-    set(
-        &mut config,
-        "listen/endpoints",
-        format!("[\"tcp/127.0.0.1:{}\"]", port + listen),
-    )?;
-    let connect: Vec<String> = connect
-        .iter()
-        .map(|c| format!("\"tcp/127.0.0.1:{}\"", port + c))
-        .collect();
-    set(
-        &mut config,
-        "connect/endpoints",
-        format!("[{}]", connect.join(",")),
-    )?;
-    // Loopback only: no multicast scouting on the machine's network.
-    set(&mut config, "scouting/multicast/enabled", "false".into())?;
-    zenoh::open(config)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh open: {e}"))
+    reckon_bridge::session::open(&reckon_bridge::session::SessionOptions {
+        connect: connect
+            .iter()
+            .map(|c| format!("tcp/127.0.0.1:{}", port + c))
+            .collect(),
+        listen: vec![format!("tcp/127.0.0.1:{}", port + listen)],
+        multicast: false,
+        zenoh_config: None,
+    })
 }
 
-#[cfg(feature = "zenoh")]
 fn zenoh_relay(args: &RelayArgs, size: usize) -> anyhow::Result<()> {
     use zenoh::Wait;
     let connect: Vec<u16> = (0..args.hop as u16).collect();
@@ -513,14 +494,6 @@ fn zenoh_relay(args: &RelayArgs, size: usize) -> anyhow::Result<()> {
     }
     Ok(())
 }
-
-#[cfg(not(feature = "zenoh"))]
-fn zenoh_relay(_: &RelayArgs, _: usize) -> anyhow::Result<()> {
-    anyhow::bail!("built without Zenoh: rebuild with `--features zenoh`")
-}
-
-/// Whether this build has the Zenoh comparison.
-pub const HAS_ZENOH: bool = cfg!(feature = "zenoh");
 
 /// The three hops over `transport`: this process sends hop 0 and receives hop 3 [µs].
 pub fn three_hops(transport: Transport, samples: usize) -> anyhow::Result<Summary> {
@@ -617,7 +590,6 @@ pub fn three_hops(transport: Transport, samples: usize) -> anyhow::Result<Summar
     Ok(summarise(&mut latencies))
 }
 
-#[cfg(feature = "zenoh")]
 fn zenoh_source(
     run: &str,
     port: u16,
@@ -676,18 +648,6 @@ fn zenoh_source(
     Ok(())
 }
 
-#[cfg(not(feature = "zenoh"))]
-fn zenoh_source(
-    _: &str,
-    _: u16,
-    _: usize,
-    _: usize,
-    _: &dyn Fn(usize) -> anyhow::Result<Child>,
-    _: &mut Vec<f64>,
-) -> anyhow::Result<()> {
-    anyhow::bail!("built without Zenoh: rebuild with `--features zenoh`")
-}
-
 fn ratio(a: f64, b: f64) -> String {
     format!("{:.2}×", a / b)
 }
@@ -700,19 +660,12 @@ pub fn loop_report(bin_dir: &Path, samples: usize) -> anyhow::Result<String> {
     let reckon = reckon_three_hops(bin_dir, samples, 0)?;
     eprintln!("  Unix domain sockets");
     let uds = three_hops(Transport::Uds, samples)?;
-    let zenoh = if HAS_ZENOH {
-        eprintln!("  Zenoh");
-        Some(three_hops(Transport::Zenoh, samples)?)
-    } else {
-        None
-    };
+    eprintln!("  Zenoh");
+    let zenoh = three_hops(Transport::Zenoh, samples)?;
     eprintln!("  bare iceoryx2 events");
     let floor = three_hops(Transport::Event, samples)?;
     let header = "| pipeline (three hops: sensors → pose → wheel command) | n | median | p99 | p99.9 | max |\n|---|---|---|---|---|---|";
-    let zenoh_row = match &zenoh {
-        Some(z) => z.row("(b) Zenoh pub/sub, peer mode, TCP on loopback", "µs"),
-        None => "| (b) Zenoh: not in this build (`--features zenoh`) | | | | | |".into(),
-    };
+    let zenoh_row = zenoh.row("(b) Zenoh pub/sub, peer mode, TCP on loopback", "µs");
     let vs = |other: &Summary, name: &str| {
         format!(
             "| reckon ÷ {name} | {} | {} | {} |",
@@ -721,10 +674,7 @@ pub fn loop_report(bin_dir: &Path, samples: usize) -> anyhow::Result<String> {
             ratio(reckon.p999, other.p999)
         )
     };
-    let zenoh_ratio = zenoh
-        .as_ref()
-        .map(|z| vs(z, "(b) Zenoh"))
-        .unwrap_or_else(|| "| reckon ÷ (b) Zenoh | not measured | | |".into());
+    let zenoh_ratio = vs(&zenoh, "(b) Zenoh");
     Ok(format!(
         "{header}\n{}\n{}\n{}\n{zenoh_row}\n{}\n\n\
 | ratio (below 1 = reckon faster) | median | p99 | p99.9 |\n|---|---|---|---|\n{}\n{zenoh_ratio}\n{}\n\n\

@@ -1,0 +1,232 @@
+//! The Zenoh bridge: the latency from a sample's publication on the robot to its arrival at a
+//! ground station, and what bridging costs the robot (CPU, memory) against the same stack
+//! without it. Robot and station are on one machine (loopback TCP), so both ends read the same
+//! CLOCK_MONOTONIC and a sample's `published_ns` dates its arrival directly.
+
+use crate::cost::{ProcessCost, StackExtras, whole_stack};
+use crate::stats::{Summary, summarise};
+use reckon_bridge::keys;
+use reckon_bridge::session::SessionOptions;
+use reckon_bridge::wire::Envelope;
+use reckon_ipc_types::{DaemonStatus, Pose, Sample, registry};
+use reckon_kit::monotonic_ns;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use zenoh::Wait;
+
+/// What the station received.
+#[derive(Debug, Default)]
+struct Received {
+    /// Publication → arrival of each fused pose [µs].
+    pose_us: Vec<f64>,
+    /// The same for the daemon's status (forwarded sample by sample).
+    status_us: Vec<f64>,
+    messages: u64,
+    bytes: u64,
+    first_ns: u64,
+    last_ns: u64,
+}
+
+/// A ground station listening on loopback, subscribed to every robot's every topic.
+struct Station {
+    _session: zenoh::Session,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+    received: Arc<Mutex<Received>>,
+}
+
+fn age_us<T: Sample>(
+    envelope: &Envelope,
+    payload: &[u8],
+    attachment: Option<&[u8]>,
+    now_ns: u64,
+) -> Option<f64> {
+    let sample = envelope.open::<T>(payload, attachment).ok()?;
+    Some(now_ns.saturating_sub(sample.header().published_ns) as f64 / 1e3)
+}
+
+fn station(port: u16) -> anyhow::Result<Station> {
+    let session = reckon_bridge::session::open(&SessionOptions {
+        connect: Vec::new(),
+        listen: vec![format!("tcp/127.0.0.1:{port}")],
+        multicast: false,
+        zenoh_config: None,
+    })?;
+    let received: Arc<Mutex<Received>> = Arc::default();
+    let sink = Arc::clone(&received);
+    let envelope = Envelope::new();
+    let subscriber = session
+        .declare_subscriber(keys::topic_key("*", "**"))
+        .callback(move |sample| {
+            let now_ns = monotonic_ns();
+            let payload = sample.payload().to_bytes();
+            let attachment = sample.attachment().map(|a| a.to_bytes());
+            let Ok(mut received) = sink.lock() else {
+                return;
+            };
+            received.messages += 1;
+            received.bytes += payload.len() as u64;
+            if received.first_ns == 0 {
+                received.first_ns = now_ns;
+            }
+            received.last_ns = now_ns;
+            match keys::parse_topic_key(sample.key_expr().as_str()) {
+                Some((_, topic)) if topic == registry::FUSED_POSE => {
+                    if let Some(us) =
+                        age_us::<Pose>(&envelope, &payload, attachment.as_deref(), now_ns)
+                    {
+                        received.pose_us.push(us);
+                    }
+                }
+                Some((_, topic)) if topic == registry::DAEMON_STATUS => {
+                    if let Some(us) =
+                        age_us::<DaemonStatus>(&envelope, &payload, attachment.as_deref(), now_ns)
+                    {
+                        received.status_us.push(us);
+                    }
+                }
+                _ => {}
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing: {e}"))?;
+    Ok(Station {
+        _session: session,
+        _subscriber: subscriber,
+        received,
+    })
+}
+
+fn free_port() -> anyhow::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+/// One bridged run: the stack's costs and what the station got.
+struct Run {
+    costs: Vec<ProcessCost>,
+    pose: Summary,
+    status: Summary,
+    messages_per_s: f64,
+    bytes_per_s: f64,
+}
+
+/// The stack with its bridge (`config`: a configuration file, or the embedded one) sending to
+/// a station on loopback, for `seconds`.
+fn bridged(bin_dir: &Path, seconds: f64, config: Option<&Path>) -> anyhow::Result<Run> {
+    let port = free_port()?;
+    let station = station(port)?;
+    let mut args: Vec<String> = config.iter().map(|c| c.display().to_string()).collect();
+    args.extend([
+        "--enable".into(),
+        "bridge".into(),
+        "--robot-id".into(),
+        "bench1".into(),
+    ]);
+    let env = vec![
+        (
+            "RECKON_ZENOH_CONNECT".into(),
+            format!("tcp/127.0.0.1:{port}"),
+        ),
+        ("RECKON_ZENOH_LISTEN".into(), "tcp/127.0.0.1:0".into()),
+        ("RECKON_ZENOH_NO_MULTICAST".into(), "true".into()),
+    ];
+    let (costs, _) = whole_stack(bin_dir, seconds, 0, &StackExtras { args, env })?;
+    let mut received = station
+        .received
+        .lock()
+        .map_err(|_| anyhow::anyhow!("station poisoned"))?;
+    anyhow::ensure!(
+        received.pose_us.len() > 20,
+        "the station received only {} poses",
+        received.pose_us.len()
+    );
+    let span_s = (received.last_ns - received.first_ns) as f64 / 1e9;
+    // The first second is the bridge connecting: not counted.
+    let skip = received.pose_us.len() / 20;
+    let mut pose = received.pose_us.split_off(skip);
+    let mut status = std::mem::take(&mut received.status_us);
+    Ok(Run {
+        costs,
+        pose: summarise(&mut pose),
+        status: summarise(&mut status),
+        messages_per_s: received.messages as f64 / span_s,
+        bytes_per_s: received.bytes as f64 / span_s,
+    })
+}
+
+fn robot_cpu(costs: &[ProcessCost]) -> f64 {
+    costs
+        .iter()
+        .filter(|c| c.name != "reckon-sim")
+        .map(|c| c.cpu_percent)
+        .sum()
+}
+
+fn bridge_cost(costs: &[ProcessCost]) -> (f64, u64) {
+    costs
+        .iter()
+        .find(|c| c.name == "reckon-bridge")
+        .map_or((f64::NAN, 0), |c| (c.cpu_percent, c.rss_kib))
+}
+
+/// The Markdown section.
+pub fn report(bin_dir: &Path, seconds: f64) -> anyhow::Result<String> {
+    eprintln!("  the stack without the bridge, {seconds:.0} s");
+    let (plain, _) = whole_stack(bin_dir, seconds, 0, &StackExtras::default())?;
+    eprintln!("  with the bridge (shipped rates), {seconds:.0} s");
+    let shipped = bridged(bin_dir, seconds, None)?;
+    eprintln!("  with the bridge forwarding every pose, {seconds:.0} s");
+    let every_pose =
+        std::env::temp_dir().join(format!("reckon-bench-bridge-{}.toml", std::process::id()));
+    let text = include_str!("../../../config/sim.toml").replace(
+        "{ topic = \"odometry/fused\", max_rate_hz = 10 }",
+        "{ topic = \"odometry/fused\", max_rate_hz = 0 }",
+    );
+    std::fs::write(&every_pose, text)?;
+    let every = bridged(bin_dir, seconds, Some(&every_pose));
+    let _ = std::fs::remove_file(&every_pose);
+    let every = every?;
+    let base = robot_cpu(&plain);
+    let mut rows = vec![
+        "| run | robot's processes CPU | of which the bridge | bridge RSS | at the station | pose: publish → station, median / p99 | daemon status: median / p99 |".to_string(),
+        "|---|---|---|---|---|---|---|".to_string(),
+        format!("| without the bridge | {base:.2} % | – | – | – | – | – |"),
+    ];
+    for (name, run) in [
+        (
+            "bridge, shipped rates (pose downsampled to 10 Hz)",
+            &shipped,
+        ),
+        ("bridge, every pose (66.7 Hz)", &every),
+    ] {
+        let (cpu, rss) = bridge_cost(&run.costs);
+        rows.push(format!(
+            "| {name} | {:.2} % (+{:.2}) | {cpu:.2} % | {rss} KiB | {:.1} msg/s, {:.1} KiB/s | {:.0} / {:.0} µs | {:.0} / {:.0} µs |",
+            robot_cpu(&run.costs),
+            robot_cpu(&run.costs) - base,
+            run.messages_per_s,
+            run.bytes_per_s / 1024.0,
+            run.pose.median,
+            run.pose.p99,
+            run.status.median,
+            run.status.p99,
+        ));
+    }
+    Ok(format!(
+        "The whole simulator stack driving a square (as in the cost section) for {seconds:.0} s each: without \
+the bridge, with it at the shipped rates (`config/sim.toml` `[bridge]`: the fused pose at 10 Hz, dead \
+reckoning, sensors and compass at 2 Hz, the daemon's status and events as they come), and with every fused \
+pose forwarded. The ground station is this process: a Zenoh peer listening on loopback, subscribed to \
+`reckon/*/**`; the bridge connects to it. Latency: a sample's `published_ns` (when the robot's publisher \
+sent it into shared memory) to its arrival in the station's callback, on the same CLOCK_MONOTONIC \
+({} / {} poses, {} / {} statuses). A downsampled pose waits for the bridge's 10 Hz timer, so its latency \
+includes up to one pose period (15 ms) of age; forwarded sample by sample, it is the bridge's wake-up plus \
+Zenoh. Robot CPU: every process under the daemon but the simulator, % of one core.\n\n{}\n",
+        shipped.pose.count,
+        every.pose.count,
+        shipped.status.count,
+        every.status.count,
+        rows.join("\n")
+    ))
+}
