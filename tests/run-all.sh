@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The one test command: installs what the tests need, checks format and lints, builds every
-# binary, runs every test. CI (.ci/run) calls exactly this.
+# The one test command: installs what the tests need, checks format, builds every target with
+# clippy's lints as errors, runs every test. CI (.ci/run) calls exactly this.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -16,11 +16,19 @@ export RECKON_PYTHON="$PWD/.venv/bin/python"
 step "cargo fmt --check"
 cargo fmt --all -- --check
 
-step "cargo clippy -D warnings"
-cargo clippy --release --workspace --all-targets --locked -- -D warnings
-
-step "cargo build --release (every binary)"
-cargo build --release --workspace --locked
+# Lint while building: clippy-driver (what `cargo clippy` runs) compiles the workspace's own
+# crates, code and lints, in the one release build the tests use; `cargo clippy` would add a
+# second, check-only pass over every dependency (Zenoh, iceoryx2, ...), minutes on 2 cores.
+# CLIPPY_ARGS is how cargo-clippy hands `-- -D warnings` to the driver.
+step "cargo build --release, every target, clippy -D warnings"
+driver="$(rustc --print sysroot)/bin/clippy-driver"
+if [ ! -x "$driver" ]; then
+    echo "clippy is not installed ($driver): rustup component add clippy" >&2
+    exit 1
+fi
+export RUSTC_WORKSPACE_WRAPPER="$driver"
+export CLIPPY_ARGS="-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__"
+cargo build --release --workspace --all-targets --locked
 
 step "cargo test --release"
 cargo test --release --workspace --locked --no-fail-fast -- --test-threads 2

@@ -852,13 +852,28 @@ impl Supervisor {
         let tick_guard = waitset
             .attach_interval(TICK)
             .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let idle: Vec<&str> = self
+            .services
+            .iter()
+            .filter(|s| !s.want_running)
+            .map(|s| s.name.as_str())
+            .collect();
+        let idle = if idle.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " ({} not enabled: `reckon start NAME` or --enable)",
+                idle.join(", ")
+            )
+        };
         self.event(
             event_kind::INFO,
             log_level::INFO,
             None,
             (std::process::id(), 0, 0),
             &format!(
-                "reckond up: {} services from {}",
+                "reckond up as robot {}: {} services from {}{idle}",
+                self.options.robot_id,
                 self.services.len(),
                 self.options.config.path.display()
             ),
