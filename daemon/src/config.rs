@@ -366,10 +366,19 @@ mod tests {
     #[test]
     fn the_shipped_configs_are_valid() {
         let sim = check(EMBEDDED_SIM_CONFIG).unwrap();
-        assert_eq!(
-            sim.start_order.first().map(String::as_str),
-            Some("simulator")
+        let at = |name: &str| sim.start_order.iter().position(|s| s == name).unwrap();
+        // The simulator comes up before the drivers that talk to it.
+        assert!(
+            at("simulator") < at("serial-driver"),
+            "{:?}",
+            sim.start_order
         );
+        assert!(
+            at("simulator") < at("compass-driver"),
+            "{:?}",
+            sim.start_order
+        );
+        assert!(!sim.config.services["bridge"].enabled);
         check(include_str!("../../config/robot.toml")).unwrap();
     }
 

@@ -227,6 +227,31 @@ fn three_robots_and_a_ground_station_commands_losses_and_returns() {
         serde_json::from_str(remote(&["status", "--remote", "sim2", "--json"]).trim()).unwrap();
     assert_eq!(status["robot"], "sim2");
     assert!(service_pid(&status, "bridge").is_some(), "{status}");
+    let echoed = remote(&[
+        "echo",
+        "odometry/fused",
+        "--remote",
+        "sim3",
+        "-n",
+        "2",
+        "--json",
+    ]);
+    let poses: Vec<Value> = echoed
+        .lines()
+        .map(|line| serde_json::from_str(line).unwrap())
+        .collect();
+    assert_eq!(poses.len(), 2, "{echoed}");
+    assert!(
+        poses
+            .iter()
+            .all(|p| p["robot"] == "sim3" && p["header"]["sequence"].as_u64() > Some(0)),
+        "{echoed}"
+    );
+    let (ok, _, refused) = harness.reckon(&["pub", "sim/faults", "{}", "--remote", "sim1"]);
+    assert!(
+        !ok && refused.contains("cannot be sent to a robot over the network"),
+        "{refused}"
+    );
     let rate: Value = serde_json::from_str(
         remote(&[
             "hz",

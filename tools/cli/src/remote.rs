@@ -197,6 +197,31 @@ pub fn status(robot: &str, json: bool, zenoh: &ZenohArgs) -> anyhow::Result<()> 
     Ok(())
 }
 
+/// A subscription to one topic of one robot (or of every robot).
+struct Remote {
+    _session: zenoh::Session,
+    key: String,
+    subscriber:
+        zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+}
+
+impl Remote {
+    fn subscribe(robot: &str, topic: &Topic, zenoh: &ZenohArgs) -> anyhow::Result<Self> {
+        let robot = selector(robot)?;
+        let session = open(zenoh)?;
+        let key = keys::topic_key(robot, topic.name);
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .wait()
+            .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+        Ok(Self {
+            _session: session,
+            key,
+            subscriber,
+        })
+    }
+}
+
 /// A received message as a sample of `T`, with its robot.
 fn take<T: Sample>(
     envelope: &Envelope,
@@ -231,13 +256,11 @@ pub struct Echo<'a> {
 impl TopicVisitor for Echo<'_> {
     type Output = anyhow::Result<()>;
     fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
-        let robot = selector(self.robot)?;
-        let session = open(self.zenoh)?;
-        let key = keys::topic_key(robot, topic.name);
-        let subscriber = session
-            .declare_subscriber(key.clone())
-            .wait()
-            .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+        let Remote {
+            _session,
+            key,
+            subscriber,
+        } = Remote::subscribe(self.robot, topic, self.zenoh)?;
         let envelope = Envelope::new();
         let mut warned = Vec::new();
         let limit = self.count.unwrap_or(u64::MAX);
@@ -309,13 +332,11 @@ struct Arrivals {
 impl TopicVisitor for Hz<'_> {
     type Output = anyhow::Result<()>;
     fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
-        let robot = selector(self.robot)?;
-        let session = open(self.zenoh)?;
-        let key = keys::topic_key(robot, topic.name);
-        let subscriber = session
-            .declare_subscriber(key.clone())
-            .wait()
-            .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+        let Remote {
+            _session,
+            key,
+            subscriber,
+        } = Remote::subscribe(self.robot, topic, self.zenoh)?;
         let envelope = Envelope::new();
         let mut warned = Vec::new();
         let mut robots: BTreeMap<String, Arrivals> = BTreeMap::new();
