@@ -58,7 +58,12 @@ impl Harness {
     /// A harness named after the test; the watchdog ends the whole test process after
     /// `watchdog` so a hang fails instead of blocking CI.
     pub fn new(test_name: &str, watchdog: Duration) -> Self {
-        let prefix = format!("rt{}_{}_", std::process::id(), sanitize(test_name));
+        // A number per harness keeps one test's prefix from being the start of another's
+        // ("rt1_swarm_" would be the start of "rt1_swarm_freeze_", and its cleanup of
+        // `<prefix>*` would remove the other test's memory).
+        static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(1);
+        let number = NEXT.fetch_add(1, Ordering::Relaxed);
+        let prefix = format!("rt{}x{number}_{}_", std::process::id(), sanitize(test_name));
         let dir = std::env::temp_dir().join(format!("reckon-test-{prefix}"));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).expect("temp dir");

@@ -192,6 +192,7 @@ fn three_robots_and_a_ground_station_commands_losses_and_returns() {
         station.wait(Duration::from_secs(10), |s| robots.iter().zip(&first).all(
             |(r, f)| s.field(r, "pose_sequence").unwrap_or(0.0) > *f + 5.0
                 && s.field(r, "battery_pct").is_some()
+                && s.field(r, "services_up") >= Some(7.0)
         )),
         "poses do not update: {}",
         station.snapshot
@@ -356,7 +357,7 @@ fn three_robots_and_a_ground_station_commands_losses_and_returns() {
 
 #[test]
 fn a_frozen_ground_station_does_not_hold_the_robot_back_and_a_frozen_bridge_is_lost() {
-    let harness = Harness::new("swarm_freeze", Duration::from_secs(120));
+    let harness = Harness::new("freeze", Duration::from_secs(120));
     let port = free_port();
     // Small socket buffers both ends: a station that stops reading fills them in about a
     // second, after which the bridge's messages have nowhere to go.
