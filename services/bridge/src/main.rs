@@ -92,6 +92,8 @@ struct Sender {
     publisher: zenoh::pubsub::Publisher<'static>,
     limit: RateLimit,
     envelope: Envelope,
+    /// The layout fingerprint every message carries (built once; clones share it).
+    attachment: zenoh::bytes::ZBytes,
     stats: Arc<OutStats>,
     last_warning_ns: u64,
 }
@@ -103,7 +105,7 @@ impl Sender {
         match self
             .publisher
             .put(payload)
-            .attachment(self.envelope.attachment().to_vec())
+            .attachment(self.attachment.clone())
             .wait()
         {
             Ok(()) => {
@@ -203,6 +205,7 @@ impl TopicVisitor for MakeForwarder<'_> {
                 self.route.max_rate_hz
             }),
             envelope: Envelope::new(),
+            attachment: Envelope::new().attachment().to_vec().into(),
             stats: self.stats,
             last_warning_ns: 0,
         };
@@ -300,7 +303,6 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let waitset = node.waitset()?;
     let mut guards = Vec::new();
     for (forwarder, downsampled) in &forwarders {
-        // Not the route's own period: the guards only tell which forwarder woke.
         let guard = if *downsampled {
             None
         } else {

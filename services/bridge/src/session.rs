@@ -150,6 +150,6 @@ mod tests {
         let error = zenoh_config(&options)
             .and_then(|c| zenoh::open(c).wait().map_err(|e| anyhow!("{e}")))
             .unwrap_err();
-        assert!(!error.to_string().is_empty());
+        assert!(format!("{error:#}").contains("nonsense"), "{error:#}");
     }
 }

@@ -149,13 +149,8 @@ fn rate_text(value: &serde_json::Value) -> String {
 
 /// `reckon status --remote [ROBOT]`: each robot's daemon status.
 pub fn status(robot: &str, json: bool, zenoh: &ZenohArgs) -> anyhow::Result<()> {
+    let mut remote = Remote::subscribe(robot, registry::DAEMON_STATUS, zenoh)?;
     let robot = selector(robot)?;
-    let session = open(zenoh)?;
-    let subscriber = session
-        .declare_subscriber(keys::topic_key(robot, registry::DAEMON_STATUS.name))
-        .wait()
-        .map_err(|e| anyhow!("subscribing: {e}"))?;
-    let envelope = Envelope::new();
     let mut found: BTreeMap<String, DaemonStatus> = BTreeMap::new();
     let end = Instant::now()
         + if robot == "*" {
@@ -163,22 +158,11 @@ pub fn status(robot: &str, json: bool, zenoh: &ZenohArgs) -> anyhow::Result<()> 
         } else {
             DISCOVERY * 2
         };
-    while Instant::now() < end && (robot == "*" || found.is_empty()) {
-        let left = end.saturating_duration_since(Instant::now());
-        let Ok(Some(sample)) = subscriber.recv_timeout(left) else {
+    while robot == "*" || found.is_empty() {
+        let Some((id, status)) = remote.next::<DaemonStatus>(end)? else {
             break;
         };
-        let key = sample.key_expr().as_str().to_string();
-        let payload = sample.payload().to_bytes();
-        let attachment = sample.attachment().map(|a| a.to_bytes());
-        if let Some((id, _)) = keys::parse_topic_key(&key) {
-            match envelope.open::<DaemonStatus>(&payload, attachment.as_deref()) {
-                Ok(status) => {
-                    found.insert(id.to_string(), status);
-                }
-                Err(rejected) => eprintln!("reckon: {key}: {rejected}"),
-            }
-        }
+        found.insert(id, status);
     }
     if found.is_empty() {
         return Err(nobody(robot, "daemon/status"));
@@ -203,6 +187,9 @@ struct Remote {
     key: String,
     subscriber:
         zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    envelope: Envelope,
+    /// Robots whose refused messages were reported (once each).
+    warned: Vec<String>,
 }
 
 impl Remote {
@@ -218,28 +205,39 @@ impl Remote {
             _session: session,
             key,
             subscriber,
+            envelope: Envelope::new(),
+            warned: Vec::new(),
         })
     }
-}
 
-/// A received message as a sample of `T`, with its robot.
-fn take<T: Sample>(
-    envelope: &Envelope,
-    sample: &zenoh::sample::Sample,
-    warned: &mut Vec<String>,
-) -> Option<(String, T)> {
-    let key = sample.key_expr().as_str();
-    let (robot, _) = keys::parse_topic_key(key)?;
-    let payload = sample.payload().to_bytes();
-    let attachment = sample.attachment().map(|a| a.to_bytes());
-    match envelope.open::<T>(&payload, attachment.as_deref()) {
-        Ok(value) => Some((robot.to_string(), value)),
-        Err(rejected) => {
-            if !warned.iter().any(|w| w == robot) {
-                eprintln!("reckon: refusing {key}: {rejected}");
-                warned.push(robot.to_string());
+    /// The next sample of `T` and its robot, waiting until `deadline`; `None` when it passed.
+    /// Messages the envelope refuses are skipped, reported once per robot.
+    fn next<T: Sample>(&mut self, deadline: Instant) -> anyhow::Result<Option<(String, T)>> {
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
             }
-            None
+            let sample = match self.subscriber.recv_timeout(left) {
+                Ok(Some(sample)) => sample,
+                Ok(None) => return Ok(None),
+                Err(error) => bail!("receiving {}: {error}", self.key),
+            };
+            let key = sample.key_expr().as_str();
+            let Some((robot, _)) = keys::parse_topic_key(key) else {
+                continue;
+            };
+            let payload = sample.payload().to_bytes();
+            let attachment = sample.attachment().map(|a| a.to_bytes());
+            match self.envelope.open::<T>(&payload, attachment.as_deref()) {
+                Ok(value) => return Ok(Some((robot.to_string(), value))),
+                Err(rejected) => {
+                    if !self.warned.iter().any(|w| w == robot) {
+                        eprintln!("reckon: refusing {key}: {rejected}");
+                        self.warned.push(robot.to_string());
+                    }
+                }
+            }
         }
     }
 }
@@ -256,27 +254,17 @@ pub struct Echo<'a> {
 impl TopicVisitor for Echo<'_> {
     type Output = anyhow::Result<()>;
     fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
-        let Remote {
-            _session,
-            key,
-            subscriber,
-        } = Remote::subscribe(self.robot, topic, self.zenoh)?;
-        let envelope = Envelope::new();
-        let mut warned = Vec::new();
+        let mut remote = Remote::subscribe(self.robot, topic, self.zenoh)?;
         let limit = self.count.unwrap_or(u64::MAX);
         let mut printed = 0;
         let mut out = std::io::stdout().lock();
         while printed < limit {
-            let sample = match subscriber.recv_timeout(self.timeout) {
-                Ok(Some(sample)) => sample,
-                Ok(None) => bail!(
-                    "nothing on {key} for {:.1} s (is the topic in the bridge's `out` list? see `reckon list --remote`)",
+            let Some((robot, value)) = remote.next::<T>(Instant::now() + self.timeout)? else {
+                bail!(
+                    "nothing on {} for {:.1} s (is the topic in the bridge's `out` list? see `reckon list --remote`)",
+                    remote.key,
                     self.timeout.as_secs_f64()
-                ),
-                Err(error) => bail!("receiving {key}: {error}"),
-            };
-            let Some((robot, value)) = take::<T>(&envelope, &sample, &mut warned) else {
-                continue;
+                );
             };
             let result = (|| -> anyhow::Result<()> {
                 if self.json {
@@ -332,38 +320,23 @@ struct Arrivals {
 impl TopicVisitor for Hz<'_> {
     type Output = anyhow::Result<()>;
     fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
-        let Remote {
-            _session,
-            key,
-            subscriber,
-        } = Remote::subscribe(self.robot, topic, self.zenoh)?;
-        let envelope = Envelope::new();
-        let mut warned = Vec::new();
+        let mut remote = Remote::subscribe(self.robot, topic, self.zenoh)?;
         let mut robots: BTreeMap<String, Arrivals> = BTreeMap::new();
         let end = Instant::now() + self.window;
-        loop {
-            let left = end.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                break;
-            }
-            let Ok(Some(sample)) = subscriber.recv_timeout(left) else {
-                break;
-            };
-            let now_ns = reckon_kit::monotonic_ns();
-            if let Some((id, value)) = take::<T>(&envelope, &sample, &mut warned) {
-                let arrivals = robots.entry(id).or_default();
-                arrivals.received_ns.push(now_ns);
-                let sequence = value.header().sequence;
-                if let Some(previous) = arrivals.last_sequence.replace(sequence)
-                    && sequence > previous + 1
-                {
-                    arrivals.skipped += sequence - previous - 1;
-                }
+        while let Some((id, value)) = remote.next::<T>(end)? {
+            let arrivals = robots.entry(id).or_default();
+            arrivals.received_ns.push(reckon_kit::monotonic_ns());
+            let sequence = value.header().sequence;
+            if let Some(previous) = arrivals.last_sequence.replace(sequence)
+                && sequence > previous + 1
+            {
+                arrivals.skipped += sequence - previous - 1;
             }
         }
         if robots.is_empty() {
             bail!(
-                "nothing on {key} in {:.1} s (is the topic in the bridge's `out` list? see `reckon list --remote`)",
+                "nothing on {} in {:.1} s (is the topic in the bridge's `out` list? see `reckon list --remote`)",
+                remote.key,
                 self.window.as_secs_f64()
             );
         }
@@ -432,21 +405,24 @@ impl TopicVisitor for Publish<'_> {
             .declare_publisher(key.clone())
             .wait()
             .map_err(|e| anyhow!("declaring {key}: {e}"))?;
-        // A message sent before a route to the robot exists reaches nobody: wait for it.
+        // A message sent before a route to the robot exists reaches nobody: wait for one (Zenoh
+        // reports matching changes to a listener).
+        let changes = publisher
+            .matching_listener()
+            .wait()
+            .map_err(|e| anyhow!("watching {key} for subscribers: {e}"))?;
         let ready_by = Instant::now() + DISCOVERY * 2;
-        loop {
-            let matching = publisher
-                .matching_status()
-                .wait()
-                .map_err(|e| anyhow!("{e}"))?
-                .matching();
-            if matching {
-                break;
+        let mut matching = publisher
+            .matching_status()
+            .wait()
+            .map_err(|e| anyhow!("{e}"))?
+            .matching();
+        while !matching {
+            let left = ready_by.saturating_duration_since(Instant::now());
+            match changes.recv_timeout(left) {
+                Ok(Some(status)) => matching = status.matching(),
+                _ => return Err(nobody(robot, &format!("nobody subscribes to {key}"))),
             }
-            if Instant::now() > ready_by {
-                return Err(nobody(robot, &format!("nobody subscribes to {key}")));
-            }
-            std::thread::sleep(Duration::from_millis(50));
         }
         let envelope = Envelope::new();
         let period = Duration::from_secs_f64(1.0 / self.rate);
