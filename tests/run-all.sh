@@ -13,6 +13,15 @@ fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
 export RECKON_PYTHON="$PWD/.venv/bin/python"
 
+step "node test clients (tests/node/node_modules)"
+# Foxglove's own WebSocket client and ros2msg decoder, for the live view's test; the versions
+# are pinned in tests/node/package-lock.json.
+if ! command -v npm >/dev/null 2>&1; then
+    echo "npm is missing: apt-get install nodejs npm (Node 20 or newer)" >&2
+    exit 1
+fi
+(cd tests/node && npm ci --no-audit --no-fund --loglevel=error)
+
 step "cargo fmt --check"
 cargo fmt --all -- --check
 

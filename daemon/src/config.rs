@@ -145,6 +145,8 @@ pub struct DaemonConfig {
     pub compass: Option<toml::Table>,
     /// Settings of the Zenoh bridge (`--config {config}`).
     pub bridge: Option<toml::Table>,
+    /// Settings of the Foxglove live view (`--config {config}`).
+    pub foxglove: Option<toml::Table>,
 }
 
 fn default_log_dir() -> PathBuf {

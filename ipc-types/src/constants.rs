@@ -10,6 +10,10 @@ pub const WHEEL_DIAMETER_MM: f64 = 72.0;
 pub const COUNTS_PER_WHEEL_REV: f64 = 508.8;
 /// Distance between the wheels' contact points [mm] (libcreate, pycreate2 `WHEEL_BASE`).
 pub const WHEEL_BASE_MM: f64 = 235.0;
+/// Diameter of the Create 2's round body [mm] (iRobot Create 2 Owner's Guide: 34 cm).
+pub const BODY_DIAMETER_MM: f64 = 340.0;
+/// Height of the Create 2's body [mm] (iRobot Create 2 Owner's Guide: 9.2 cm).
+pub const BODY_HEIGHT_MM: f64 = 92.0;
 /// Largest wheel speed the Drive Direct command accepts [mm/s] (OI spec).
 pub const MAX_WHEEL_SPEED_MM_S: i16 = 500;
 /// The wheel speed controller's resolution [mm/s] (OI spec: "steps of about 28.5 mm/s").

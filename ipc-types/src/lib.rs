@@ -3,6 +3,7 @@
 //! Every sample type that crosses a process boundary, the topic registry, the layout
 //! fingerprint and the robot's constants. No I/O: this crate only describes.
 
+pub mod command;
 pub mod constants;
 pub mod layout;
 pub mod registry;

@@ -410,6 +410,29 @@ pub fn python_script(name: &str) -> String {
     format!("{}/python/{name}", env!("CARGO_MANIFEST_DIR"))
 }
 
+/// Node.js with the test's npm packages (`tests/node/node_modules`, installed by
+/// ./tests/run-all.sh), running `tests/node/<script>`; fails the test with a hint when the
+/// packages are missing.
+pub fn node_script(script: &str) -> Command {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("node");
+    assert!(
+        dir.join("node_modules").is_dir(),
+        "{}/node_modules is missing: run ./tests/run-all.sh, which installs the Node test clients",
+        dir.display()
+    );
+    let mut command = Command::new(std::env::var("RECKON_NODE").unwrap_or_else(|_| "node".into()));
+    command.arg(dir.join(script)).current_dir(&dir);
+    command
+}
+
+/// A free TCP port on loopback (for a server the test starts).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|listener| listener.local_addr())
+        .map(|address| address.port())
+        .expect("a free loopback port")
+}
+
 /// Lines of a child's output, read on a thread so a wait can time out.
 pub struct Lines {
     receiver: std::sync::mpsc::Receiver<String>,

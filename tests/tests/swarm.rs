@@ -5,20 +5,13 @@
 //! when it returns. A second test freezes the ground station (a dead network: the robot must
 //! not notice) and then a robot's bridge (silence, not a closed session).
 
-use reckon_tests::Harness;
+use reckon_tests::{Harness, free_port};
 use serde_json::Value;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// Loss must show within this.
 const LOST_WITHIN_NS: u64 = 2_000_000_000;
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free loopback port")
-}
 
 /// Zenoh on loopback only: no multicast, listen on 127.0.0.1, reach the station at `port`.
 fn loopback(command: &mut Command, port: u16) {

@@ -389,7 +389,17 @@ fn inbound(
         let now_ns = reckon_kit::monotonic_ns();
         let payload = sample.payload().to_bytes();
         let attachment = sample.attachment().map(|a| a.to_bytes());
-        match envelope.open::<HeadingSetpoint>(&payload, attachment.as_deref()) {
+        // The envelope (size, layout) first, then every value: a NaN heading must never
+        // reach the controller.
+        let opened = envelope
+            .open::<HeadingSetpoint>(&payload, attachment.as_deref())
+            .map_err(|rejected| rejected.to_string())
+            .and_then(|remote| {
+                reckon_ipc_types::command::check_setpoint(&remote)
+                    .map(|()| remote)
+                    .map_err(|refusal| refusal.to_string())
+            });
+        match opened {
             Err(rejected) => {
                 stats.rejected.fetch_add(1, Ordering::Relaxed);
                 let text = format!("{key}: {rejected}");

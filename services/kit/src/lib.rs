@@ -19,6 +19,7 @@ pub mod heartbeat;
 pub mod logging;
 pub mod node;
 pub mod procfs;
+pub mod rate;
 pub mod signals;
 pub mod topic;
 

@@ -112,6 +112,39 @@ pub fn log_schema() -> String {
     )
 }
 
+/// `reckon_msgs/msg/HeadingError` (ros2msg): how far each estimate is from the simulator's
+/// truth at the estimate's time, for Foxglove's plot panel.
+pub fn heading_error_schema() -> String {
+    with_dependencies(
+        "builtin_interfaces/Time timestamp\nfloat64 fused_heading_error_deg\nfloat64 dead_reckoning_heading_error_deg\nfloat64 fused_position_error_m\nfloat64 dead_reckoning_position_error_m\n",
+        &[TIME],
+    )
+}
+
+/// The errors of the fused and dead-reckoning estimates against the truth, as
+/// `reckon_msgs/msg/HeadingError` (headings wrapped to (−180°, 180°]).
+pub fn heading_error(out: &mut CdrWriter, stamp_ns: u64, errors: &EstimateErrors) {
+    out.start();
+    out.time(stamp_ns);
+    out.f64(errors.fused_heading_deg);
+    out.f64(errors.dead_reckoning_heading_deg);
+    out.f64(errors.fused_position_m);
+    out.f64(errors.dead_reckoning_position_m);
+}
+
+/// Errors of the two estimates at one instant.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EstimateErrors {
+    /// Fused yaw − true yaw [deg].
+    pub fused_heading_deg: f64,
+    /// Dead-reckoning yaw − true yaw [deg].
+    pub dead_reckoning_heading_deg: f64,
+    /// Distance of the fused position from the true one [m].
+    pub fused_position_m: f64,
+    /// Distance of the dead-reckoning position from the true one [m].
+    pub dead_reckoning_position_m: f64,
+}
+
 /// A planar pose as a point (or vector) at z = 0 and a quaternion about z.
 fn planar_pose(out: &mut CdrWriter, x_m: f64, y_m: f64, yaw_rad: f64) {
     for value in [x_m, y_m, 0.0] {

@@ -26,6 +26,7 @@ pub struct DoctorArgs {
 const BINARIES: &[&str] = &[
     "reckond",
     "reckon-bridge",
+    "reckon-foxglove",
     "reckon-sim",
     "reckon-serial-driver",
     "reckon-compass-driver",

@@ -19,6 +19,10 @@ pub struct UpArgs {
     /// Start the Zenoh bridge too (the robot's topics on reckon/<robot-id>/<topic>).
     #[arg(long)]
     bridge: bool,
+    /// Start the Foxglove live view too (ws://127.0.0.1:8765; see the [foxglove] table). One
+    /// robot only: its port is the configuration's.
+    #[arg(long, conflicts_with = "robots")]
+    foxglove: bool,
     /// Run N robots, each its own stack with its bridge: robot ids <robot-name>1…N, iceoryx2
     /// prefixes <prefix><robot-id>_ (e.g. `reckon status --prefix reckon_sim2_`). A robot
     /// whose daemon dies is started again; Ctrl-C stops them all. Watch them with `reckon swarm`.
@@ -55,6 +59,9 @@ pub fn up(prefix: &Prefix, args: &UpArgs) -> anyhow::Result<()> {
     }
     if args.bridge {
         command.args(["--enable", "bridge"]);
+    }
+    if args.foxglove {
+        command.args(["--enable", "foxglove"]);
     }
     let error = command.exec();
     Err(anyhow!("starting {}: {error}", daemon.display()))
