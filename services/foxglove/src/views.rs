@@ -4,11 +4,10 @@
 //! truth, and the 3D scene. Pure: fed samples and times, it hands bytes to an [`Emit`].
 
 use crate::scene::{self, Track, Trajectory};
-use reckon_ipc_types::constants::wrap_angle;
 use reckon_ipc_types::layout::from_bytes;
 use reckon_ipc_types::{Compass, DaemonEvent, Pose, SampleHeader, SimTruth, Topic, registry};
-use reckon_logger::cdr::{self, CDR_HEADER, CdrWriter, EstimateErrors};
-use std::collections::VecDeque;
+use reckon_logger::cdr::{self, CDR_HEADER, CdrWriter};
+use reckon_logger::truth::ErrorTracker;
 
 /// An outgoing channel besides the registry topics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -73,20 +72,6 @@ pub trait Emit {
     fn scene(&mut self, log_time_ns: u64, update: &foxglove::schemas::SceneUpdate);
 }
 
-/// The true pose at one instant.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct TruthAt {
-    time_ns: u64,
-    x_m: f64,
-    y_m: f64,
-    yaw_rad: f64,
-}
-
-/// Truth samples kept to interpolate at an estimate's time (~0.5 s at 66.7 Hz).
-const TRUTH_KEPT: usize = 32;
-/// Fused poses waiting for the truth of their instant.
-const PENDING_KEPT: usize = 32;
-
 /// How the views are paced and drawn.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ViewOptions {
@@ -107,9 +92,7 @@ pub struct Views {
     cdr: CdrWriter,
     sample: Vec<u8>,
     trajectories: [Trajectory; 3],
-    truth: VecDeque<TruthAt>,
-    pending: VecDeque<(u64, Pose)>,
-    last_dead_reckoning: Option<Pose>,
+    errors: ErrorTracker,
     last_fused: Option<Pose>,
     last_compass: Option<(u64, f64)>,
     next_scene_ns: u64,
@@ -125,9 +108,7 @@ impl Views {
             cdr: CdrWriter::default(),
             sample: Vec::with_capacity(2048),
             trajectories: [track(), track(), track()],
-            truth: VecDeque::with_capacity(TRUTH_KEPT),
-            pending: VecDeque::with_capacity(PENDING_KEPT),
-            last_dead_reckoning: None,
+            errors: ErrorTracker::default(),
             last_fused: None,
             last_compass: None,
             next_scene_ns: 0,
@@ -189,27 +170,16 @@ impl Views {
             out.view(View::Transforms, log_time_ns, &self.cdr.bytes);
             if fused {
                 self.last_fused = Some(pose);
-                if self.pending.len() == PENDING_KEPT {
-                    self.pending.pop_front();
-                }
-                self.pending.push_back((log_time_ns, pose));
+                self.errors.fused(&pose, log_time_ns);
             } else {
-                self.last_dead_reckoning = Some(pose);
+                self.errors.dead_reckoning(&pose);
             }
         } else if topic == registry::SIM_TRUTH {
             let Some(truth) = from_bytes::<SimTruth>(bytes) else {
                 return;
             };
             self.trajectory(Track::Truth).push(truth.x_m, truth.y_m);
-            if self.truth.len() == TRUTH_KEPT {
-                self.truth.pop_front();
-            }
-            self.truth.push_back(TruthAt {
-                time_ns: header.acquired_ns,
-                x_m: truth.x_m,
-                y_m: truth.y_m,
-                yaw_rad: truth.yaw_rad,
-            });
+            self.errors.truth(header, &truth);
         } else if topic == registry::COMPASS_HEADING {
             if let Some(compass) = from_bytes::<Compass>(bytes)
                 && compass.valid != 0
@@ -241,55 +211,14 @@ impl Views {
         out.view(View::Log, now_ns, &self.cdr.bytes);
     }
 
-    /// The truth at `time_ns`, interpolated between the samples around it.
-    fn truth_at(&self, time_ns: u64) -> Option<TruthAt> {
-        let after = self.truth.iter().position(|t| t.time_ns >= time_ns)?;
-        let next = self.truth[after];
-        if after == 0 {
-            return (next.time_ns == time_ns).then_some(next);
-        }
-        let previous = self.truth[after - 1];
-        let span = (next.time_ns - previous.time_ns) as f64;
-        let f = if span > 0.0 {
-            (time_ns - previous.time_ns) as f64 / span
-        } else {
-            0.0
-        };
-        Some(TruthAt {
-            time_ns,
-            x_m: previous.x_m + f * (next.x_m - previous.x_m),
-            y_m: previous.y_m + f * (next.y_m - previous.y_m),
-            yaw_rad: previous.yaw_rad + f * wrap_angle(next.yaw_rad - previous.yaw_rad),
-        })
-    }
-
-    /// Called after each batch of samples: errors against the truth for the poses whose
-    /// instant the truth has reached, and the scene when due.
+    /// Called after each batch of samples: errors against the truth (see
+    /// [`ErrorTracker::resolve`]), and the scene when due.
     pub fn tick(&mut self, now_ns: u64, out: &mut impl Emit) {
-        let newest_truth_ns = self.truth.back().map(|t| t.time_ns);
-        while let Some(&(log_time_ns, pose)) = self.pending.front() {
-            let stamp_ns = pose.header.acquired_ns;
-            if newest_truth_ns.is_none_or(|newest| newest < stamp_ns) {
-                break;
-            }
-            self.pending.pop_front();
-            let Some(truth) = self.truth_at(stamp_ns) else {
-                continue;
-            };
-            let dead = self.last_dead_reckoning.unwrap_or(pose);
-            let errors = EstimateErrors {
-                fused_heading_deg: wrap_angle(pose.yaw_rad - truth.yaw_rad).to_degrees(),
-                dead_reckoning_heading_deg: wrap_angle(dead.yaw_rad - truth.yaw_rad).to_degrees(),
-                fused_position_m: (pose.x_m - truth.x_m).hypot(pose.y_m - truth.y_m),
-                dead_reckoning_position_m: (dead.x_m - truth.x_m).hypot(dead.y_m - truth.y_m),
-            };
-            cdr::heading_error(&mut self.cdr, stamp_ns, &errors);
-            out.view(View::HeadingError, log_time_ns, &self.cdr.bytes);
-        }
-        // Without a simulator there is no truth: forget what waits for one.
-        if newest_truth_ns.is_none() {
-            self.pending.clear();
-        }
+        let cdr = &mut self.cdr;
+        self.errors.resolve(|stamp_ns, published_ns, errors| {
+            cdr::heading_error(cdr, stamp_ns, errors);
+            out.view(View::HeadingError, published_ns, &cdr.bytes);
+        });
         if now_ns >= self.next_scene_ns {
             self.next_scene_ns = now_ns + self.options.scene_period_ns;
             let mut entities = vec![scene::robot_entity(now_ns)];

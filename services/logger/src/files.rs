@@ -99,6 +99,8 @@ pub struct Channels {
     pub transforms: u16,
     /// `/daemon/events/log` and the logger's own gap reports.
     pub log: u16,
+    /// `/odometry/heading_error` (in simulation: the estimates against the truth).
+    pub heading_error: u16,
 }
 
 /// One open `.mcap.active` file.
@@ -220,6 +222,13 @@ impl ActiveFile {
             cdr::log_schema().as_bytes(),
         )?;
         channels.log = writer.add_channel(log_schema, "/daemon/events/log", "cdr", &no_metadata)?;
+        let error_schema = writer.add_schema(
+            "reckon_msgs/msg/HeadingError",
+            "ros2msg",
+            cdr::heading_error_schema().as_bytes(),
+        )?;
+        channels.heading_error =
+            writer.add_channel(error_schema, "/odometry/heading_error", "cdr", &no_metadata)?;
         writer.write_metadata(&mcap::records::Metadata {
             name: "reckon".into(),
             metadata: options.metadata.clone(),

@@ -1,9 +1,11 @@
 //! # reckon-logger
 //!
-//! - [`cdr`]: CDR encoding of the Foxglove views (PoseInFrame, FrameTransform, Log);
+//! - [`cdr`]: CDR encoding of the Foxglove views (PoseInFrame, FrameTransform, Log, HeadingError);
 //! - [`files`]: crash-safe MCAP files, salvage, `reckon log info`;
-//! - [`recorder`]: samples in, files out (skip, gaps, rotation, flush).
+//! - [`recorder`]: samples in, files out (skip, gaps, rotation, flush);
+//! - [`truth`]: the estimates' errors against the simulator's truth (`/odometry/heading_error`).
 
 pub mod cdr;
 pub mod files;
 pub mod recorder;
+pub mod truth;

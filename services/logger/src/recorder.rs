@@ -3,6 +3,7 @@
 
 use crate::cdr::{self, CdrWriter};
 use crate::files::{ActiveFile, FileOptions, LastSeen};
+use crate::truth::ErrorTracker;
 use reckon_ipc_types::{SampleHeader, Topic, registry};
 use std::collections::HashMap;
 
@@ -40,6 +41,7 @@ pub struct Recorder {
     retry_after_ns: u64,
     buffer: Vec<u8>,
     cdr: CdrWriter,
+    errors: ErrorTracker,
     /// Counters.
     pub stats: RecorderStats,
 }
@@ -74,6 +76,7 @@ impl Recorder {
             retry_after_ns: 0,
             buffer: Vec::with_capacity(2048),
             cdr: CdrWriter::default(),
+            errors: ErrorTracker::default(),
             stats: RecorderStats::default(),
         }
     }
@@ -194,6 +197,37 @@ impl Recorder {
             );
             result = result.and_then(|_| {
                 file.write_cdr(file.channels.transforms, header.published_ns, &self.cdr)
+            });
+        }
+        // In simulation: the estimates against the truth.
+        match topic.name {
+            "sim/truth" => {
+                if let Some(truth) =
+                    reckon_ipc_types::layout::from_bytes::<reckon_ipc_types::SimTruth>(payload)
+                {
+                    self.errors.truth(header, &truth);
+                }
+            }
+            "odometry/dead_reckoning" | "odometry/fused" => {
+                if let Some(pose) =
+                    reckon_ipc_types::layout::from_bytes::<reckon_ipc_types::Pose>(payload)
+                {
+                    if topic.name == "odometry/fused" {
+                        self.errors.fused(&pose, header.published_ns);
+                    } else {
+                        self.errors.dead_reckoning(&pose);
+                    }
+                }
+            }
+            _ => {}
+        }
+        if matches!(topic.name, "sim/truth" | "odometry/fused") {
+            let (cdr, channel) = (&mut self.cdr, file.channels.heading_error);
+            self.errors.resolve(|stamp_ns, published_ns, errors| {
+                cdr::heading_error(cdr, stamp_ns, errors);
+                if result.is_ok() {
+                    result = file.write_cdr(channel, published_ns, cdr);
+                }
             });
         }
         if topic.name == "daemon/events"
