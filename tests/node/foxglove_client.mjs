@@ -4,6 +4,10 @@
 //
 // node foxglove_client.mjs --url ws://127.0.0.1:PORT --topics a,b,c [--count 50]
 //                          [--publish off|on] [--timeout-s 40]
+// node foxglove_client.mjs --url ws://127.0.0.1:PORT --watch-s 30 [--report FILE]
+//
+// With --watch-s: a viewer for the benchmarks, subscribed to every channel for that long,
+// counting messages and bytes (nothing decoded), then the JSON count.
 //
 // Prints one JSON object on stdout: what the server advertised, what was decoded, the status
 // messages the server sent, and (with --publish) the simulated robot's true heading seen on
@@ -29,7 +33,8 @@ const url = option("url");
 const wanted = (option("topics", "") || "").split(",").filter((t) => t.length > 0);
 const count = Number(option("count", "50"));
 const publish = option("publish", "");
-const timeoutMs = Number(option("timeout-s", "40")) * 1000;
+const watchS = Number(option("watch-s", "0"));
+const timeoutMs = Math.max(Number(option("timeout-s", "40")), watchS + 10) * 1000;
 
 const result = {
   server: null,
@@ -70,6 +75,8 @@ function finish(code) {
     client.close();
   } catch {}
   process.stdout.write(toJson(result) + "\n");
+  const reportPath = option("report", "");
+  if (reportPath) require("node:fs").writeFileSync(reportPath, toJson(result) + "\n");
   process.exit(code);
 }
 
@@ -152,7 +159,24 @@ async function until(condition, ms) {
 const yawDeg = (yawRad) => (yawRad * 180) / Math.PI;
 const wrapDeg = (deg) => ((((deg + 180) % 360) + 360) % 360) - 180;
 
+async function watchEverything() {
+  await until(() => channelsById.size > 0, 10000);
+  await sleep(500);
+  const counts = { messages: 0, bytes: 0, channels: channelsById.size, seconds: watchS };
+  for (const channel of channelsById.values()) {
+    const id = client.subscribe(channel.id);
+    handlers.set(id, (bytes) => {
+      counts.messages += 1;
+      counts.bytes += bytes.byteLength;
+    });
+  }
+  await sleep(watchS * 1000);
+  result.watch = counts;
+  finish(0);
+}
+
 async function main() {
+  if (watchS > 0) return watchEverything();
   await until(() => wanted.every((topic) => topic in result.channels), timeoutMs);
   result.missing = wanted.filter((topic) => !(topic in result.channels));
 

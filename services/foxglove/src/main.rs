@@ -12,6 +12,7 @@ use clap::Parser;
 use foxglove::websocket::{Capability, ChannelView, Client, ClientChannel, ServerListener, Status};
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema};
 use iceoryx2::prelude::*;
+use reckon_foxglove::SCENE_TOPIC;
 use reckon_foxglove::command::{self, Commands};
 use reckon_foxglove::config::{self, Settings};
 use reckon_foxglove::gate::Gate;
@@ -53,8 +54,6 @@ struct Args {
 const DRAIN_PERIOD: Duration = Duration::from_millis(25);
 /// Setpoints waiting for the command thread, at most.
 const COMMAND_QUEUE: usize = 64;
-/// The scene's topic.
-const SCENE_TOPIC: &str = "/scene";
 
 fn main() {
     reckon_kit::build_info::answer_query();

@@ -166,7 +166,10 @@ mod tests {
         let mut heading = f64::NAN;
         tracker.resolve(|_, _, errors| heading = errors.fused_heading_deg);
         // Truth at 10 ms is ±π; the estimate 3.1 is 0.04 rad (2.4°) short of it.
-        assert!((heading + (core::f64::consts::PI - 3.1).to_degrees()).abs() < 1e-6, "{heading}");
+        assert!(
+            (heading + (core::f64::consts::PI - 3.1).to_degrees()).abs() < 1e-6,
+            "{heading}"
+        );
     }
 
     #[test]

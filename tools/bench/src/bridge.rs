@@ -131,7 +131,16 @@ fn bridged(bin_dir: &Path, seconds: f64, config: Option<&Path>) -> anyhow::Resul
         ("RECKON_ZENOH_LISTEN".into(), "tcp/127.0.0.1:0".into()),
         ("RECKON_ZENOH_NO_MULTICAST".into(), "true".into()),
     ];
-    let (costs, _) = whole_stack(bin_dir, seconds, 0, &StackExtras { args, env })?;
+    let (costs, _) = whole_stack(
+        bin_dir,
+        seconds,
+        0,
+        &StackExtras {
+            args,
+            env,
+            tools: Vec::new(),
+        },
+    )?;
     let mut received = station
         .received
         .lock()

@@ -3,6 +3,7 @@
 //! topic, and the logger at ten times the normal rate.
 
 use crate::pipeline::spawn_watchers;
+use anyhow::Context;
 use reckon_ipc_types::{
     Create2Sensors, HeadingSetpoint, Pose, SimTruth, WheelSpeedCommand, registry, setpoint_mode,
 };
@@ -82,6 +83,9 @@ pub struct StackExtras {
     pub args: Vec<String>,
     /// Environment.
     pub env: Vec<(String, String)>,
+    /// More programs (with their arguments) started with the watchers and stopped with
+    /// them (e.g. Foxglove viewers); counted with the watchers' CPU.
+    pub tools: Vec<Vec<String>>,
 }
 
 /// The whole simulator stack (`reckond` with its embedded configuration: simulator, serial
@@ -113,6 +117,16 @@ pub fn whole_stack(
     let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT)?;
     std::thread::sleep(Duration::from_secs(4));
     let mut tools: Vec<Child> = spawn_watchers(&std::env::current_exe()?, &prefix, watchers)?;
+    for tool in &extras.tools {
+        let (program, args) = tool.split_first().context("an empty tool command")?;
+        tools.push(
+            Command::new(program)
+                .args(args)
+                .stdout(std::process::Stdio::null())
+                .spawn()
+                .with_context(|| format!("starting {program}"))?,
+        );
+    }
     let mut pids = vec![daemon.child.id()];
     pids.extend(children(daemon.child.id()));
     let tool_pids: Vec<u32> = tools.iter().map(Child::id).collect();

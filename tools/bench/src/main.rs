@@ -6,6 +6,7 @@ mod bridge;
 mod control;
 mod cost;
 mod daemon;
+mod foxglove;
 mod logging;
 mod pipeline;
 mod serial;
@@ -71,6 +72,13 @@ enum Command {
         #[arg(long, default_value_t = 30.0)]
         seconds: f64,
     },
+    /// The Foxglove live view: its CPU and memory with 0, 1 and 4 viewers (needs Node.js
+    /// and tests/node's packages).
+    Foxglove {
+        /// Seconds of each of the four runs.
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+    },
     /// (internal) A relay of the loop comparison.
     #[command(hide = true)]
     Relay(pipeline::RelayArgs),
@@ -131,6 +139,7 @@ fn main() -> anyhow::Result<()> {
             println!("{}", cost::report(&bin_dir(), seconds, samples)?)
         }
         Command::Bridge { seconds } => println!("{}", bridge::report(&bin_dir(), seconds)?),
+        Command::Foxglove { seconds } => println!("{}", foxglove::report(&bin_dir(), seconds)?),
         Command::Relay(args) => pipeline::relay(&args)?,
         Command::Watch => pipeline::watch()?,
         Command::All { write } => {
@@ -154,6 +163,8 @@ fn main() -> anyhow::Result<()> {
             let cost = cost::report(&bin_dir(), 30.0, 2000)?;
             eprintln!("[7/7] the Zenoh bridge: latency to a ground station, CPU of bridging");
             let bridge = bridge::report(&bin_dir(), 30.0)?;
+            eprintln!("[8/8] the Foxglove live view with 0, 1 and 4 viewers");
+            let foxglove = foxglove::report(&bin_dir(), 20.0)?;
             let stamp = format!(
                 "{} UTC",
                 reckon_logger::files::utc_stamp(reckon_kit::clock::realtime_ns())
@@ -191,7 +202,8 @@ The comparison pipelines carry the same three hops between three processes (the 
 two relays), each hop a message of the size of reckon's sample on it ({} / {} / {} bytes), a message every 15 ms; \
 the first 100 of each are warm-up and not counted.\n\n{pipeline}\n\n\
 ## The whole stack's cost\n\n`reckon-bench cost`.\n\n{cost}\n\n\
-## Zenoh bridge\n\n`reckon-bench bridge`.\n\n{bridge}\n",
+## Zenoh bridge\n\n`reckon-bench bridge`.\n\n{bridge}\n\n\
+## Foxglove live view\n\n`reckon-bench foxglove`.\n\n{foxglove}\n",
                 stamp,
                 machine(),
                 pipeline::HOP_BYTES[0],
