@@ -6,6 +6,11 @@
 //                          [--publish off|on] [--timeout-s 40]
 // node foxglove_client.mjs --url ws://127.0.0.1:PORT --watch-s 30 [--report FILE]
 //
+// node foxglove_client.mjs --url ws://127.0.0.1:PORT --snapshot-svg FILE [--snapshot-s 2]
+//
+// With --snapshot-svg: the 3D scene seen from above after that long, drawn as SVG from the
+// decoded /scene and /tf messages (the README's picture).
+//
 // With --watch-s: a viewer for the benchmarks, subscribed to every channel for that long,
 // counting messages and bytes (nothing decoded), then the JSON count.
 //
@@ -175,8 +180,136 @@ async function watchEverything() {
   finish(0);
 }
 
+/** The scene from above: trajectories, the robot at its transform, the compass arrow. */
+function sceneSvg(entities, pose) {
+  const lines = [];
+  const points = [];
+  for (const entity of entities.values()) {
+    for (const line of entity.lines ?? []) {
+      const color = line.color ?? { r: 0.5, g: 0.5, b: 0.5 };
+      const xy = (line.points ?? []).map((p) => [p.x ?? 0, p.y ?? 0]);
+      points.push(...xy);
+      lines.push({ id: entity.id, color, xy });
+    }
+  }
+  points.push([pose.x, pose.y]);
+  const xs = points.map((p) => p[0]);
+  const ys = points.map((p) => p[1]);
+  const margin = 0.6;
+  const minX = Math.min(...xs) - margin;
+  const maxX = Math.max(...xs) + margin;
+  const minY = Math.min(...ys) - margin;
+  const maxY = Math.max(...ys) + margin;
+  const scale = 800 / Math.max(maxX - minX, maxY - minY);
+  const width = Math.round((maxX - minX) * scale);
+  const height = Math.round((maxY - minY) * scale);
+  const X = (x) => ((x - minX) * scale).toFixed(1);
+  const Y = (y) => ((maxY - y) * scale).toFixed(1);
+  const rgb = (c) =>
+    `rgb(${Math.round((c.r ?? 0) * 255)},${Math.round((c.g ?? 0) * 255)},${Math.round((c.b ?? 0) * 255)})`;
+  const out = [
+    `<svg xmlns="http://www.w3.org/2000/svg" width="${width}" height="${height + 40}" viewBox="0 0 ${width} ${height + 40}" font-family="sans-serif" font-size="14">`,
+    `<rect width="100%" height="100%" fill="#15171c"/>`,
+  ];
+  for (let gx = Math.ceil(minX); gx <= maxX; gx++)
+    out.push(`<line x1="${X(gx)}" y1="0" x2="${X(gx)}" y2="${height}" stroke="#2a3a55" stroke-width="1"/>`);
+  for (let gy = Math.ceil(minY); gy <= maxY; gy++)
+    out.push(`<line x1="0" y1="${Y(gy)}" x2="${width}" y2="${Y(gy)}" stroke="#2a3a55" stroke-width="1"/>`);
+  for (const line of lines) {
+    const d = line.xy.map((p) => `${X(p[0])},${Y(p[1])}`).join(" ");
+    out.push(`<polyline points="${d}" fill="none" stroke="${rgb(line.color)}" stroke-width="3"/>`);
+  }
+  const robot = entities.get("robot");
+  const body = robot?.cylinders?.[0]?.size?.x ?? 0.34;
+  const deg = (pose.yaw * 180) / Math.PI;
+  out.push(
+    `<g transform="translate(${X(pose.x)},${Y(pose.y)}) rotate(${(-deg).toFixed(2)})">`,
+    `<circle r="${((body / 2) * scale).toFixed(1)}" fill="#8c9199" fill-opacity="0.85" stroke="#dde" stroke-width="1.5"/>`,
+  );
+  for (const wheel of (robot?.cylinders ?? []).slice(1)) {
+    const wy = wheel.pose?.position?.y ?? 0;
+    const wd = wheel.size?.x ?? 0.072;
+    out.push(
+      `<rect x="${((-wd / 2) * scale).toFixed(1)}" y="${((-wy - 0.01) * scale).toFixed(1)}" width="${(wd * scale).toFixed(1)}" height="${(0.02 * scale).toFixed(1)}" fill="#111"/>`,
+    );
+  }
+  for (const cube of robot?.cubes ?? []) {
+    const cx = cube.pose?.position?.x ?? 0;
+    out.push(
+      `<rect x="${((cx - 0.025) * scale).toFixed(1)}" y="${(-0.06 * scale).toFixed(1)}" width="${(0.05 * scale).toFixed(1)}" height="${(0.12 * scale).toFixed(1)}" fill="#e63333"/>`,
+    );
+  }
+  out.push("</g>");
+  const compass = entities.get("compass")?.arrows?.[0];
+  if (compass) {
+    const q = compass.pose?.orientation ?? {};
+    const yaw = 2 * Math.atan2(q.z ?? 0, q.w ?? 1);
+    const length = (compass.shaftLength ?? compass.shaft_length ?? 0.3) + 0.08;
+    const p = compass.pose?.position ?? {};
+    const tipX = (p.x ?? 0) + length * Math.cos(yaw);
+    const tipY = (p.y ?? 0) + length * Math.sin(yaw);
+    out.push(
+      `<line x1="${X(p.x ?? 0)}" y1="${Y(p.y ?? 0)}" x2="${X(tipX)}" y2="${Y(tipY)}" stroke="#f21a99" stroke-width="4"/>`,
+      `<circle cx="${X(tipX)}" cy="${Y(tipY)}" r="6" fill="#f21a99"/>`,
+    );
+  }
+  const legend = [
+    ["trajectory/truth", "truth (simulator)"],
+    ["trajectory/fused", "fused (EKF + compass)"],
+    ["trajectory/dead_reckoning", "dead reckoning"],
+  ];
+  let lx = 10;
+  for (const [id, label] of legend) {
+    const line = lines.find((l) => l.id === id);
+    if (!line) continue;
+    out.push(
+      `<rect x="${lx}" y="${height + 14}" width="24" height="6" fill="${rgb(line.color)}"/>`,
+      `<text x="${lx + 30}" y="${height + 22}" fill="#dde">${label}</text>`,
+    );
+    lx += 40 + label.length * 8;
+  }
+  out.push(`<text x="${lx}" y="${height + 22}" fill="#f21a99">compass heading</text>`);
+  out.push(`<text x="${width - 10}" y="${height + 22}" fill="#889" text-anchor="end">grid 1 m · /scene + /tf from reckon-foxglove</text>`);
+  out.push("</svg>");
+  return out.join("\n") + "\n";
+}
+
+async function snapshot(file, seconds) {
+  await until(() => channelOf("/scene") !== null && channelOf("/tf") !== null, 10000);
+  const entities = new Map();
+  let pose = null;
+  subscribe("/tf", (bytes, channel) => {
+    const tf = ros2Reader(channel).readMessage(bytes);
+    if (tf.child_frame_id === "base_link") {
+      const r = tf.rotation;
+      pose = { x: tf.translation.x, y: tf.translation.y, yaw: 2 * Math.atan2(r.z, r.w) };
+    }
+  });
+  const sceneChannel = channelOf("/scene");
+  const root = protobuf.Root.fromDescriptor(
+    descriptor.FileDescriptorSet.decode(Buffer.from(sceneChannel.schema, "base64")),
+  );
+  const sceneType = root.lookupType(sceneChannel.schemaName);
+  const id = client.subscribe(sceneChannel.id);
+  handlers.set(id, (bytes) => {
+    for (const entity of sceneType.toObject(sceneType.decode(bytes), { defaults: true }).entities) {
+      entities.set(entity.id, entity);
+    }
+  });
+  await sleep(seconds * 1000);
+  if (!pose) {
+    result.errors.push("no transform of base_link");
+    finish(1);
+  }
+  require("node:fs").writeFileSync(file, sceneSvg(entities, pose));
+  result.snapshot = { file, entities: [...entities.keys()] };
+  finish(0);
+}
+
 async function main() {
   if (watchS > 0) return watchEverything();
+  const snapshotFile = option("snapshot-svg", "");
+  if (snapshotFile) return snapshot(snapshotFile, Number(option("snapshot-s", "2")));
   await until(() => wanted.every((topic) => topic in result.channels), timeoutMs);
   result.missing = wanted.filter((topic) => !(topic in result.channels));
 

@@ -15,7 +15,8 @@ fn doctor_checks_binaries_finds_and_cleans_stale_memory_and_validates_configs() 
         .iter()
         .filter(|c| c["check"].as_str().unwrap().starts_with("binary "))
         .collect();
-    assert_eq!(binaries.len(), 8, "{stdout}");
+    // reckond, the simulator and the seven services (every binary of a stack but reckon).
+    assert_eq!(binaries.len(), 9, "{stdout}");
     assert!(binaries.iter().all(|c| c["verdict"] == "ok"), "{stdout}");
 
     // A SIGKILLed simulator leaves its node behind.
