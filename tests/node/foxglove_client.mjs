@@ -208,7 +208,7 @@ function sceneSvg(entities, pose) {
   const rgb = (c) =>
     `rgb(${Math.round((c.r ?? 0) * 255)},${Math.round((c.g ?? 0) * 255)},${Math.round((c.b ?? 0) * 255)})`;
   const out = [
-    `<svg xmlns="http://www.w3.org/2000/svg" width="${width}" height="${height + 40}" viewBox="0 0 ${width} ${height + 40}" font-family="sans-serif" font-size="14">`,
+    `<svg xmlns="http://www.w3.org/2000/svg" width="${width}" height="${height + 64}" viewBox="0 0 ${width} ${height + 64}" font-family="sans-serif" font-size="14">`,
     `<rect width="100%" height="100%" fill="#15171c"/>`,
   ];
   for (let gx = Math.ceil(minX); gx <= maxX; gx++)
@@ -266,10 +266,10 @@ function sceneSvg(entities, pose) {
       `<rect x="${lx}" y="${height + 14}" width="24" height="6" fill="${rgb(line.color)}"/>`,
       `<text x="${lx + 30}" y="${height + 22}" fill="#dde">${label}</text>`,
     );
-    lx += 40 + label.length * 8;
+    lx += 200;
   }
-  out.push(`<text x="${lx}" y="${height + 22}" fill="#f21a99">compass heading</text>`);
-  out.push(`<text x="${width - 10}" y="${height + 22}" fill="#889" text-anchor="end">grid 1 m · /scene + /tf from reckon-foxglove</text>`);
+  out.push(`<text x="${lx}" y="${height + 22}" fill="#f21a99">→ compass heading</text>`);
+  out.push(`<text x="10" y="${height + 50}" fill="#889">grid 1 m · reckon-foxglove's /scene and /tf, decoded with Foxglove's client libraries</text>`);
   out.push("</svg>");
   return out.join("\n") + "\n";
 }
