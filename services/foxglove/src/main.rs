@@ -20,10 +20,8 @@ use reckon_foxglove::views::{Emit, View, ViewOptions, Views};
 use reckon_ipc_types::command::SetpointRefusal;
 use reckon_ipc_types::registry::TopicVisitor;
 use reckon_ipc_types::{HeadingSetpoint, Sample, TOPICS, Topic, heartbeat_state, log_level};
-use reckon_kit::topic::SubscriberOptions;
-use reckon_kit::{
-    CommonArgs, HeartbeatPublisher, IpcNode, Prefix, TopicPublisher, TopicSubscriber,
-};
+use reckon_kit::topic::{SubscriberOptions, TopicReader};
+use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, Prefix, TopicPublisher};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
@@ -75,7 +73,7 @@ trait Drain {
     ) -> anyhow::Result<usize>;
 }
 
-impl<T: Sample> Drain for TopicSubscriber<T> {
+impl<T: Sample> Drain for TopicReader<T> {
     fn drain_into(
         &self,
         gate: &mut Gate,
@@ -96,7 +94,8 @@ struct Subscribe<'a>(&'a IpcNode);
 impl TopicVisitor for Subscribe<'_> {
     type Output = anyhow::Result<Box<dyn Drain>>;
     fn visit<T: Sample>(self, topic: &'static Topic) -> Self::Output {
-        // A drain every 25 ms takes 2 samples of a 66.7 Hz topic: 64 leave room for a stall.
+        // No listener: the publishers do not wake the live view per sample. A drain every
+        // 25 ms takes 2 samples of a 66.7 Hz topic: 64 leave room for a stall.
         // The daemon's recent events are worth seeing when a client connects.
         let history = if topic == reckon_ipc_types::registry::DAEMON_EVENTS {
             16
@@ -107,7 +106,7 @@ impl TopicVisitor for Subscribe<'_> {
             buffer_size: topic.history_depth.clamp(16, 64),
             history,
         };
-        Ok(Box::new(TopicSubscriber::<T>::new(self.0, topic, options)?))
+        Ok(Box::new(TopicReader::<T>::new(self.0, topic, options)?))
     }
 }
 

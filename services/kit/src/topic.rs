@@ -238,19 +238,104 @@ impl SubscriberOptions {
     }
 }
 
-/// Receives samples of one topic; its listener wakes a WaitSet.
-pub struct TopicSubscriber<T: Sample> {
+/// Receives samples of one topic without waking on them: for a process that drains its
+/// queues on its own timer (the Foxglove live view). It registers no listener, so the
+/// publisher's notification wakes only the processes that act on each sample.
+pub struct TopicReader<T: Sample> {
     topic: &'static Topic,
     subscriber: Subscriber<Ipc, T, ()>,
-    listener: Listener<Ipc>,
     pubsub: PubSubFactory<T>,
+}
+
+impl<T: Sample> std::fmt::Debug for TopicReader<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TopicReader")
+            .field("topic", &self.topic.name)
+            .finish()
+    }
+}
+
+impl<T: Sample> TopicReader<T> {
+    /// A reader of `topic` (the service is created if missing).
+    pub fn new(
+        node: &IpcNode,
+        topic: &'static Topic,
+        options: SubscriberOptions,
+    ) -> anyhow::Result<Self> {
+        Self::with_access(node, topic, options, Access::OpenOrCreate)
+    }
+
+    fn with_access(
+        node: &IpcNode,
+        topic: &'static Topic,
+        options: SubscriberOptions,
+        access: Access,
+    ) -> anyhow::Result<Self> {
+        assert_topic_type::<T>(topic)?;
+        let pubsub = pubsub_service::<T>(node, topic, access)?;
+        let buffer_size = options.buffer_size.clamp(1, max_buffer_size(topic));
+        let subscriber = with_retries(&format!("subscriber of {}", topic.name), || {
+            pubsub
+                .subscriber_builder()
+                .buffer_size(buffer_size)
+                .history_request(options.history.min(topic.history_depth))
+                .create()
+        })?;
+        Ok(Self {
+            topic,
+            subscriber,
+            pubsub,
+        })
+    }
+
+    /// The topic.
+    pub fn topic(&self) -> &'static Topic {
+        self.topic
+    }
+
+    /// Publishers of the topic right now.
+    pub fn publisher_count(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory;
+        self.pubsub.dynamic_config().number_of_publishers()
+    }
+
+    /// Hands every queued sample to `on_sample`, oldest first. Returns how many there were.
+    pub fn drain(&self, mut on_sample: impl FnMut(&T)) -> anyhow::Result<usize> {
+        self.drain_with_origin(|sample, _| on_sample(sample))
+    }
+
+    /// [`TopicReader::drain`], with each sample's origin: an id of the publisher that sent
+    /// it (64 bits of iceoryx2's unique publisher id), so samples of several publishers on one
+    /// topic can be told apart (each has its own sequence numbers).
+    pub fn drain_with_origin(&self, mut on_sample: impl FnMut(&T, u64)) -> anyhow::Result<usize> {
+        let mut count = 0;
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    count += 1;
+                    let id = sample.header().publisher_id().value();
+                    on_sample(sample.payload(), (id ^ (id >> 64)) as u64);
+                }
+                Ok(None) => return Ok(count),
+                Err(error) => {
+                    return Err(anyhow!("receiving on {}: {error:?}", self.topic.name));
+                }
+            }
+        }
+    }
+}
+
+/// Receives samples of one topic; its listener wakes a WaitSet.
+pub struct TopicSubscriber<T: Sample> {
+    reader: TopicReader<T>,
+    listener: Listener<Ipc>,
     _event: event::PortFactory<Ipc>,
 }
 
 impl<T: Sample> std::fmt::Debug for TopicSubscriber<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("TopicSubscriber")
-            .field("topic", &self.topic.name)
+            .field("topic", &self.reader.topic.name)
             .finish()
     }
 }
@@ -280,25 +365,14 @@ impl<T: Sample> TopicSubscriber<T> {
         options: SubscriberOptions,
         access: Access,
     ) -> anyhow::Result<Self> {
-        assert_topic_type::<T>(topic)?;
-        let pubsub = pubsub_service::<T>(node, topic, access)?;
+        let reader = TopicReader::with_access(node, topic, options, access)?;
         let event = event_service(node, topic, access)?;
-        let buffer_size = options.buffer_size.clamp(1, max_buffer_size(topic));
-        let subscriber = with_retries(&format!("subscriber of {}", topic.name), || {
-            pubsub
-                .subscriber_builder()
-                .buffer_size(buffer_size)
-                .history_request(options.history.min(topic.history_depth))
-                .create()
-        })?;
         let listener = with_retries(&format!("listener of {}", topic.name), || {
             event.listener_builder().create()
         })?;
         Ok(Self {
-            topic,
-            subscriber,
+            reader,
             listener,
-            pubsub,
             _event: event,
         })
     }
@@ -310,13 +384,12 @@ impl<T: Sample> TopicSubscriber<T> {
 
     /// The topic.
     pub fn topic(&self) -> &'static Topic {
-        self.topic
+        self.reader.topic
     }
 
     /// Publishers of the topic right now.
     pub fn publisher_count(&self) -> usize {
-        use iceoryx2::service::port_factory::PortFactory;
-        self.pubsub.dynamic_config().number_of_publishers()
+        self.reader.publisher_count()
     }
 
     /// Clears pending wake-ups, then hands every queued sample to `on_sample`, oldest first.
@@ -325,27 +398,13 @@ impl<T: Sample> TopicSubscriber<T> {
         self.drain_with_origin(|sample, _| on_sample(sample))
     }
 
-    /// [`TopicSubscriber::drain`], with each sample's origin: an id of the publisher that sent
-    /// it (64 bits of iceoryx2's unique publisher id), so samples of several publishers on one
-    /// topic can be told apart (each has its own sequence numbers).
-    pub fn drain_with_origin(&self, mut on_sample: impl FnMut(&T, u64)) -> anyhow::Result<usize> {
+    /// [`TopicSubscriber::drain`], with each sample's origin (see
+    /// [`TopicReader::drain_with_origin`]).
+    pub fn drain_with_origin(&self, on_sample: impl FnMut(&T, u64)) -> anyhow::Result<usize> {
         // Consume the notifications first, so a sample sent after the receive loop still
         // wakes the WaitSet again.
         let _ = self.listener.try_wait(|_| {});
-        let mut count = 0;
-        loop {
-            match self.subscriber.receive() {
-                Ok(Some(sample)) => {
-                    count += 1;
-                    let id = sample.header().publisher_id().value();
-                    on_sample(sample.payload(), (id ^ (id >> 64)) as u64);
-                }
-                Ok(None) => return Ok(count),
-                Err(error) => {
-                    return Err(anyhow!("receiving on {}: {error:?}", self.topic.name));
-                }
-            }
-        }
+        self.reader.drain_with_origin(on_sample)
     }
 
     /// The newest queued sample, dropping older ones.

@@ -9,6 +9,7 @@ use reckon_ipc_types::constants::{WHEEL_BASE_MM, wrap_angle};
 use reckon_ipc_types::{
     Compass, HeadingSetpoint, Pose, compass_flags, control_operation, registry, setpoint_mode,
 };
+use reckon_kit::cli::f64_in;
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber, monotonic_ns};
 use std::path::{Path, PathBuf};
@@ -30,10 +31,10 @@ pub struct CompassArgs {
     #[arg(long)]
     config: PathBuf,
     /// Turns to spin (at least one full turn is needed; two average out more).
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = f64_in(0.5, 20.0))]
     turns: f64,
     /// Wheel speed of the spin [mm/s]; slow keeps the motors' disturbance low.
-    #[arg(long, default_value_t = 50.0)]
+    #[arg(long, default_value_t = 50.0, value_parser = f64_in(10.0, 500.0))]
     speed: f64,
     /// Only print the result; do not write the file.
     #[arg(long)]

@@ -5,6 +5,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
 use reckon_ipc_types::registry::{self, TopicVisitor};
 use reckon_ipc_types::{Sample, TOPICS, Topic};
+use reckon_kit::cli::f64_in;
 use reckon_kit::topic::{Access, SubscriberOptions, pubsub_service};
 use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber};
 use std::io::Write;
@@ -119,7 +120,7 @@ pub struct EchoArgs {
     #[arg(long, short = 'n')]
     count: Option<u64>,
     /// Fail when no sample arrives for this long [s].
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, value_parser = f64_in(0.001, 86_400.0))]
     timeout_s: f64,
     /// Also print the samples the publisher still holds (its history).
     #[arg(long)]
@@ -297,13 +298,13 @@ pub struct PubArgs {
     #[arg(default_value = "{}")]
     json: String,
     /// Samples per second.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = f64_in(0.001, 10_000.0))]
     rate: f64,
     /// Stop after this many samples (default: until Ctrl-C).
     #[arg(long, short = 'n')]
     count: Option<u64>,
     /// Wait until this many subscribers are connected before the first sample.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = clap::builder::TypedValueParser::map(clap::value_parser!(u16).range(0..=64), usize::from))]
     wait_for_subscribers: usize,
     /// Send to ROBOT over the network, through its bridge (commands only: control/setpoint;
     /// the bridge bounds how long each stays valid).
@@ -388,7 +389,7 @@ pub struct HzArgs {
     /// Topic name, e.g. `create2/sensors`.
     topic: String,
     /// Measure for this long [s].
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, value_parser = f64_in(0.1, 3600.0))]
     window_s: f64,
     /// One JSON object instead of the text.
     #[arg(long)]

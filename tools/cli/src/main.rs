@@ -124,7 +124,8 @@ enum Command {
 fn main() {
     reckon_kit::build_info::answer_query();
     reckon_kit::logging::init();
-    let cli = Cli::parse();
+    reckon_kit::cli::quiet_broken_pipe();
+    let cli: Cli = reckon_kit::cli::parse_or_exit();
     let result = cli.common.prefix().and_then(|prefix| match cli.command {
         Command::List(args) => inspect::list(&prefix, &args),
         Command::Echo(args) => inspect::echo(&prefix, &args),
@@ -151,5 +152,178 @@ fn main() {
     if let Err(error) = result {
         eprintln!("reckon: {error:#}");
         std::process::exit(1);
+    }
+}
+
+#[cfg(test)]
+mod hostile_numbers {
+    //! Every numeric option of every subcommand, found by walking clap's command tree (new
+    //! options are covered without a change here), set to values a careless or hostile caller
+    //! might pass: each is refused with a one-line error and exit 2, never a panic.
+
+    use super::Cli;
+    use clap::{CommandFactory, Parser};
+    use std::any::TypeId;
+
+    const HOSTILE: [&str; 6] = ["nan", "inf", "-inf", "-1", "1e309", "99999999999999999999"];
+
+    fn numeric(arg: &clap::Arg) -> bool {
+        let id = arg.get_value_parser().type_id();
+        [
+            TypeId::of::<f64>(),
+            TypeId::of::<f32>(),
+            TypeId::of::<u64>(),
+            TypeId::of::<u32>(),
+            TypeId::of::<u16>(),
+            TypeId::of::<u8>(),
+            TypeId::of::<usize>(),
+            TypeId::of::<i64>(),
+            TypeId::of::<i32>(),
+            TypeId::of::<i16>(),
+            TypeId::of::<i8>(),
+        ]
+        .iter()
+        .any(|t| id == *t)
+    }
+
+    /// Placeholders for a command's required positionals (a permitted value where the
+    /// positional has a fixed set).
+    fn positionals(command: &clap::Command) -> Vec<String> {
+        command
+            .get_positionals()
+            .filter(|arg| arg.is_required_set())
+            .map(|arg| {
+                arg.get_possible_values()
+                    .first()
+                    .map_or_else(|| "odometry".to_string(), |v| v.get_name().to_string())
+            })
+            .collect()
+    }
+
+    /// The words after `command` that complete it: its positionals, then a first leaf below
+    /// it if it needs a subcommand.
+    fn completion(command: &clap::Command) -> Vec<String> {
+        let mut words = positionals(command);
+        if let Some(sub) = command.get_subcommands().find(|s| s.get_name() != "help") {
+            words.push(sub.get_name().to_string());
+            words.extend(completion(sub));
+        }
+        words
+    }
+
+    /// (argv without the value, option name) for every numeric option of the tree.
+    fn cases(command: &clap::Command, path: &[String], out: &mut Vec<(Vec<String>, String)>) {
+        for arg in command.get_arguments() {
+            let Some(long) = arg.get_long() else { continue };
+            if arg.is_positional() || !numeric(arg) {
+                continue;
+            }
+            let mut argv = path.to_vec();
+            argv.extend(positionals(command));
+            argv.push(format!("--{long}"));
+            out.push((argv, long.to_string()));
+        }
+        for sub in command.get_subcommands() {
+            if sub.get_name() == "help" {
+                continue;
+            }
+            let mut next = path.to_vec();
+            next.push(sub.get_name().to_string());
+            cases(sub, &next, out);
+        }
+    }
+
+    fn reckon_binary() -> Option<std::path::PathBuf> {
+        let exe = std::env::current_exe().ok()?;
+        let path = exe.parent()?.parent()?.join("reckon");
+        path.exists().then_some(path)
+    }
+
+    #[test]
+    fn every_numeric_option_refuses_hostile_values() {
+        let root = Cli::command();
+        let mut found = Vec::new();
+        cases(&root, &["reckon".to_string()], &mut found);
+        assert!(
+            found.len() >= 20,
+            "only {} numeric options found",
+            found.len()
+        );
+        let binary = reckon_binary();
+        if binary.is_none() {
+            eprintln!("target/<profile>/reckon is not built: checking the parser only");
+        }
+        let mut refused = 0;
+        for (argv, option) in &found {
+            // The option's command, completed after the value (a subcommand it needs).
+            let command_path = &argv[1..argv.len() - 1];
+            let mut command = &root;
+            for word in command_path {
+                if let Some(sub) = command.find_subcommand(word) {
+                    command = sub;
+                }
+            }
+            let tail = command
+                .get_subcommands()
+                .find(|s| s.get_name() != "help")
+                .map(|sub| {
+                    let mut words = vec![sub.get_name().to_string()];
+                    words.extend(completion(sub));
+                    words
+                })
+                .unwrap_or_default();
+            for value in HOSTILE {
+                // `--option=value`: a value that starts with `-` stays a value.
+                let mut full = argv.clone();
+                if let Some(last) = full.last_mut() {
+                    last.push('=');
+                    last.push_str(value);
+                }
+                full.extend(tail.iter().cloned());
+                match Cli::try_parse_from(&full) {
+                    Ok(_) => assert_eq!(value, "-1", "{} accepted {value}", full.join(" ")),
+                    Err(error) => {
+                        use clap::error::ErrorKind;
+                        assert!(
+                            matches!(
+                                error.kind(),
+                                ErrorKind::ValueValidation | ErrorKind::InvalidValue
+                            ),
+                            "{}: not a value error but {:?}: {error}",
+                            full.join(" "),
+                            error.kind()
+                        );
+                        refused += 1;
+                        if let Some(binary) = &binary {
+                            let output = std::process::Command::new(binary)
+                                .args(&full[1..])
+                                .env("RECKON_PREFIX", "rtcli_hostile_")
+                                .output()
+                                .expect("run reckon");
+                            let stderr = String::from_utf8_lossy(&output.stderr);
+                            let lines: Vec<&str> =
+                                stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+                            assert_eq!(
+                                output.status.code(),
+                                Some(2),
+                                "{}: {stderr}",
+                                full.join(" ")
+                            );
+                            assert_eq!(lines.len(), 1, "{}: {stderr}", full.join(" "));
+                            assert!(
+                                lines[0].contains(&format!("--{option}"))
+                                    && !stderr.contains("panicked"),
+                                "{}: {stderr}",
+                                full.join(" ")
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        eprintln!(
+            "{} numeric options, {refused} hostile values refused",
+            found.len()
+        );
     }
 }

@@ -4,6 +4,7 @@
 use anyhow::{anyhow, bail};
 use iceoryx2::prelude::*;
 use reckon_ipc_types::{HeadingSetpoint, Pose, SimTruth, registry, setpoint_mode};
+use reckon_kit::cli::f64_in;
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber, monotonic_ns};
 use std::time::Duration;
@@ -13,16 +14,16 @@ use reckon_ipc_types::constants::TABLE_1_RUNS as TABLE_1;
 #[derive(Debug, clap::Args)]
 pub struct DriveArgs {
     /// Heading to hold [deg]: ENU yaw, 0 = the direction the robot faced at start, CCW positive.
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = f64_in(-360.0, 360.0))]
     heading: Option<f64>,
     /// Forward speed [mm/s].
-    #[arg(long, default_value_t = 100.0)]
+    #[arg(long, default_value_t = 100.0, allow_hyphen_values = true, value_parser = f64_in(-500.0, 500.0))]
     speed: f64,
     /// How long to drive [s].
-    #[arg(long)]
+    #[arg(long, value_parser = f64_in(0.0, 86_400.0))]
     time: Option<f64>,
     /// Drive a UMBmark-style square with sides of this length [m] instead.
-    #[arg(long)]
+    #[arg(long, value_parser = f64_in(0.1, 100.0))]
     square: Option<f64>,
     /// With --square: counter-clockwise (default clockwise).
     #[arg(long)]
@@ -32,7 +33,7 @@ pub struct DriveArgs {
 #[derive(Debug, clap::Args)]
 pub struct TurnArgs {
     /// Heading to turn to in place [deg] (ENU yaw, CCW positive).
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = f64_in(-360.0, 360.0))]
     to: f64,
 }
 

@@ -4,6 +4,7 @@
 use anyhow::{Context, anyhow, bail};
 use reckon_ipc_types::layout::from_bytes;
 use reckon_ipc_types::registry::{self, Sample, Topic, TopicVisitor};
+use reckon_kit::cli::f64_in;
 use reckon_kit::{IpcNode, Prefix, TopicPublisher, monotonic_ns};
 use reckon_odometry::replay::{Recording, replay};
 use std::path::PathBuf;
@@ -24,7 +25,7 @@ pub struct ReplayArgs {
     #[arg(long, conflicts_with = "through")]
     publish: bool,
     /// With --publish: speed factor (2 = twice as fast).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = f64_in(0.001, 100.0))]
     rate: f64,
     /// With --publish: topics to republish (default: every sensor and estimate topic).
     #[arg(long)]

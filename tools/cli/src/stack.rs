@@ -6,6 +6,7 @@ use reckon_ipc_types::{
     DaemonEvent, DaemonStatus, SimFault, control_operation, event_kind, registry, service_state,
     sim_fault_kind,
 };
+use reckon_kit::cli::f64_in;
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber};
 use reckond::control::ControlClient;
@@ -408,7 +409,7 @@ pub enum FaultCommand {
         /// Service name.
         service: String,
         /// How long [ms].
-        #[arg(long = "for", default_value_t = 3000)]
+        #[arg(long = "for", default_value_t = 3000, value_parser = clap::value_parser!(u32).range(1..=600_000))]
         for_ms: u32,
     },
     /// Serial link faults in the simulator.
@@ -419,10 +420,10 @@ pub enum FaultCommand {
         #[arg(value_parser = ["garbage", "drop", "insert", "text", "unplug"])]
         kind: String,
         /// How long [ms].
-        #[arg(long = "for", default_value_t = 2000)]
+        #[arg(long = "for", default_value_t = 2000, value_parser = clap::value_parser!(u32).range(1..=600_000))]
         for_ms: u32,
         /// Probability per byte.
-        #[arg(long, default_value_t = 0.01)]
+        #[arg(long, default_value_t = 0.01, value_parser = f64_in(0.0, 1.0))]
         rate: f64,
     },
     /// Encoder faults in the simulator.
@@ -444,10 +445,10 @@ pub enum FaultCommand {
         #[arg(value_parser = ["emi", "bus-error"])]
         kind: String,
         /// How long [ms].
-        #[arg(long = "for", default_value_t = 2000)]
+        #[arg(long = "for", default_value_t = 2000, value_parser = clap::value_parser!(u32).range(1..=600_000))]
         for_ms: u32,
         /// With bus-error: probability per transaction.
-        #[arg(long, default_value_t = 1.0)]
+        #[arg(long, default_value_t = 1.0, value_parser = f64_in(0.0, 1.0))]
         rate: f64,
     },
 }

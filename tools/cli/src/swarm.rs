@@ -5,6 +5,7 @@ use anyhow::anyhow;
 use reckon_bridge::keys;
 use reckon_bridge::session::ZenohArgs;
 use reckon_bridge::swarm::{Event, Swarm};
+use reckon_kit::cli::f64_in;
 use std::io::{IsTerminal, Write};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -21,14 +22,14 @@ pub struct SwarmArgs {
     #[arg(long)]
     json: bool,
     /// Refresh period [ms].
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(10..=60_000))]
     refresh_ms: u64,
     /// A robot from which nothing was heard for this long is lost [ms] (a robot whose bridge
     /// leaves is lost at once).
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
     silence_ms: u64,
     /// With --once: how long to listen first [s].
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = f64_in(0.0, 3600.0))]
     wait_s: f64,
     #[command(flatten)]
     zenoh: ZenohArgs,

@@ -17,7 +17,7 @@ use std::time::Duration;
 #[derive(Debug, clap::Args)]
 pub struct TopArgs {
     /// Refresh period [ms].
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(10..=60_000))]
     period_ms: u64,
     /// Print one plain-text frame after the first period and exit (for scripts).
     #[arg(long)]
