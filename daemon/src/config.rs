@@ -274,6 +274,10 @@ pub fn validate(loaded: Loaded<DaemonConfig>) -> Result<Validated, ConfigError> 
             format!("dependency cycle: {}", cycle.join(" -> ")),
         )
     })?;
+    // The services' own tables, typed and checked here too: a bad [pid], [serial], [compass],
+    // [bridge] or [foxglove] is refused before anything starts.
+    reckon_config::check_tables(&loaded.path, &loaded.text)?;
+    reckon_compass_driver::config::parse(&loaded.path, &loaded.text)?;
     Ok(Validated {
         start_order,
         path: loaded.path.clone(),

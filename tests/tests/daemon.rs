@@ -294,3 +294,106 @@ fn bad_configurations_are_refused_with_file_line_and_key_and_nothing_starts() {
     }
     assert!(harness.status().is_none(), "no daemon runs");
 }
+
+#[test]
+fn check_refuses_a_bad_service_table_naming_file_line_and_key() {
+    let harness = Harness::new("daemon_badtables", Duration::from_secs(60));
+    let shipped = std::fs::read_to_string(harness.shipped_config(true)).expect("shipped config");
+    // The shipped file passes; each broken table is refused by `--check` and at start.
+    let path = harness.write_file("good.toml", &shipped);
+    let output = harness.run({
+        let mut daemon = harness.command("reckond");
+        daemon.arg(&path).arg("--check");
+        daemon
+    });
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let cases = [
+        (
+            "[pid]
+max_yaw_rate_rad_s = -1
+",
+            "pid.max_yaw_rate_rad_s",
+        ),
+        (
+            "[pid]
+kp = nan
+",
+            "pid.kp",
+        ),
+        (
+            "[serial]
+dead_man_ms = 0
+",
+            "serial.dead_man_ms",
+        ),
+        (
+            "[serial]
+baud = 9600
+",
+            "baud",
+        ),
+        (
+            "[bridge]
+command_validity_ms = 1000
+out = [{ topic = \"nope\" }]
+",
+            "bridge.out",
+        ),
+        (
+            "[foxglove_x]
+",
+            "foxglove_x",
+        ),
+    ];
+    for (table, key) in cases {
+        // Appended after the shipped tables (a table may appear once: the shipped [bridge] is
+        // replaced, not doubled).
+        let mut text = shipped.clone();
+        if table.starts_with("[bridge]") {
+            let start = text.find("[bridge]").expect("a [bridge] table");
+            let end = text[start..]
+                .find("\n# The Foxglove")
+                .map_or(text.len(), |e| start + e);
+            text.replace_range(start..end, "");
+        }
+        // After a blank line: the table header, then the key.
+        let line = text.lines().count() + 3;
+        text.push('\n');
+        text.push_str(table);
+        let path = harness.write_file("bad.toml", &text);
+        for extra in [&["--check"][..], &[][..]] {
+            let mut daemon = harness.command("reckond");
+            daemon.arg(&path).args(extra);
+            let output = harness.run(daemon);
+            let stderr = String::from_utf8_lossy(&output.stderr);
+            assert_eq!(output.status.code(), Some(2), "{table} {extra:?}: {stderr}");
+            assert!(stderr.contains(key), "{table}: {stderr}");
+            assert!(stderr.contains("bad.toml:"), "{table}: {stderr}");
+            if !key.starts_with("foxglove_x")
+                && !key.starts_with("baud")
+                && !key.starts_with("bridge")
+            {
+                assert!(
+                    stderr.contains(&format!("bad.toml:{line}")),
+                    "{table} (line {line}): {stderr}"
+                );
+            }
+        }
+    }
+    // The compass table too (its own crate).
+    let text = shipped.replace("averaging = 8", "averaging = 3");
+    let path = harness.write_file("bad.toml", &text);
+    let output = harness.run({
+        let mut daemon = harness.command("reckond");
+        daemon.arg(&path).arg("--check");
+        daemon
+    });
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("compass.averaging"), "{stderr}");
+    assert!(harness.status().is_none(), "nothing started");
+}

@@ -5,7 +5,6 @@
 use clap::Parser;
 use iceoryx2::prelude::*;
 use reckon_heading_controller::mission::{Controller, StopReason};
-use reckon_heading_controller::pid::PidGains;
 use reckon_ipc_types::{HeadingSetpoint, Pose, WheelSpeedCommand, heartbeat_state, registry};
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
@@ -28,13 +27,6 @@ struct Args {
     stale_pose_ms: u64,
 }
 
-#[derive(Debug, Default, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ConfigFile {
-    #[serde(default)]
-    pid: PidGains,
-}
-
 /// How long a wheel command stays valid after it was sent [ns].
 const COMMAND_VALIDITY_NS: u64 = 150_000_000;
 
@@ -49,10 +41,8 @@ fn main() {
 }
 
 fn run(args: &Args) -> anyhow::Result<()> {
-    let gains = match &args.config {
-        Some(path) => reckon_kit::config::load::<ConfigFile>(path)?.value.pid,
-        None => PidGains::default(),
-    };
+    // The [pid] table of the daemon's file (`--config {config}`), or the defaults.
+    let gains = reckon_config::pid::load(args.config.as_deref())?;
     let prefix = args.common.prefix()?;
     let node = IpcNode::new(&prefix, "heading-controller")?;
     let poses = TopicSubscriber::<Pose>::new(

@@ -5,36 +5,8 @@ use reckon_ipc_types::constants::{MAX_WHEEL_SPEED_MM_S, WHEEL_BASE_MM};
 
 pub use reckon_ipc_types::constants::wrap_angle;
 
-/// Gains and limits. The defaults come from the tuning run in `reckon-bench controller`.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PidGains {
-    /// Proportional gain [(rad/s)/rad].
-    pub kp: f64,
-    /// Integral gain [(rad/s)/(rad·s)].
-    pub ki: f64,
-    /// Derivative gain [(rad/s)/(rad/s)].
-    pub kd: f64,
-    /// Largest yaw rate commanded [rad/s].
-    pub max_yaw_rate_rad_s: f64,
-    /// Largest change of the yaw rate [rad/s²].
-    pub max_yaw_accel_rad_s2: f64,
-    /// Largest integral contribution [rad/s].
-    pub max_integral_rad_s: f64,
-}
-
-impl Default for PidGains {
-    fn default() -> Self {
-        Self {
-            kp: 5.0,
-            ki: 0.4,
-            kd: 0.15,
-            max_yaw_rate_rad_s: 1.5,
-            max_yaw_accel_rad_s2: 6.0,
-            max_integral_rad_s: 0.3,
-        }
-    }
-}
+/// Gains and limits: the `[pid]` table, checked in `reckon-config`.
+pub use reckon_config::pid::PidGains;
 
 /// The controller's state (explicit, so a restart could resume it).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -61,6 +33,18 @@ impl HeadingPid {
         measurement_rad: f64,
         dt_s: f64,
     ) -> f64 {
+        // A non-finite input says nothing about where to steer: no turn, and no history that
+        // would carry it into the next step (a NaN kept in the rate limit's bounds would
+        // poison every later output).
+        if !(setpoint_rad.is_finite() && measurement_rad.is_finite() && dt_s.is_finite()) {
+            self.reset();
+            return 0.0;
+        }
+        // Wrapped before subtracting, so even ±1e308 cannot overflow to infinity; a step of
+        // more than a second is a stalled loop, not a longer integration.
+        let (setpoint_rad, measurement_rad) =
+            (wrap_angle(setpoint_rad), wrap_angle(measurement_rad));
+        let dt_s = dt_s.clamp(0.0, 1.0);
         let error = wrap_angle(setpoint_rad - measurement_rad);
         let derivative = match self.last_measurement_rad {
             Some(last) if dt_s > 0.0 => -wrap_angle(measurement_rad - last) / dt_s,
@@ -90,7 +74,10 @@ impl HeadingPid {
 
 /// Wheel speeds (left, right) [mm/s] for a forward speed and a yaw rate, base 235 mm. When a
 /// wheel would exceed ±500 mm/s the forward speed gives way first, so the turn is kept.
+/// A non-finite speed or rate counts as 0.
 pub fn wheel_speeds(speed_mm_s: f64, yaw_rate_rad_s: f64) -> (i16, i16) {
+    let finite_or_zero = |value: f64| if value.is_finite() { value } else { 0.0 };
+    let (speed_mm_s, yaw_rate_rad_s) = (finite_or_zero(speed_mm_s), finite_or_zero(yaw_rate_rad_s));
     let max = f64::from(MAX_WHEEL_SPEED_MM_S);
     let mut half_difference = yaw_rate_rad_s * WHEEL_BASE_MM / 2.0;
     half_difference = half_difference.clamp(-max, max);
@@ -167,5 +154,54 @@ mod tests {
         assert_eq!((l, r), (265, 500));
         let (l, r) = wheel_speeds(-480.0, -1.0);
         assert_eq!((l, r), (-265, -500));
+    }
+
+    mod properties {
+        use super::*;
+        use proptest::prelude::*;
+
+        fn any_f64() -> impl Strategy<Value = f64> {
+            prop_oneof![
+                any::<f64>(),
+                Just(f64::NAN),
+                Just(f64::INFINITY),
+                Just(f64::NEG_INFINITY),
+                Just(1e308),
+                Just(-1e308),
+                Just(f64::MIN_POSITIVE / 2.0),
+                -10.0f64..10.0,
+            ]
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(100_000))]
+
+            #[test]
+            fn the_pid_never_panics_and_stays_within_its_limits(
+                steps in proptest::collection::vec((any_f64(), any_f64(), any_f64()), 1..4),
+            ) {
+                let gains = PidGains::default();
+                let mut pid = HeadingPid::default();
+                for (setpoint, measurement, dt) in steps {
+                    let output = pid.step(&gains, setpoint, measurement, dt);
+                    prop_assert!(output.is_finite(), "{output}");
+                    prop_assert!(output.abs() <= gains.max_yaw_rate_rad_s + 1e-12);
+                    prop_assert!(pid.last_output_rad_s.is_finite() && pid.integral.is_finite());
+                }
+            }
+
+            #[test]
+            fn wheel_speeds_are_within_the_wheels_limits(speed in any_f64(), rate in any_f64()) {
+                let (left, right) = wheel_speeds(speed, rate);
+                prop_assert!(left.abs() <= MAX_WHEEL_SPEED_MM_S && right.abs() <= MAX_WHEEL_SPEED_MM_S);
+                if !(speed.is_finite() && rate.is_finite()) {
+                    let (l, r) = wheel_speeds(
+                        if speed.is_finite() { speed } else { 0.0 },
+                        if rate.is_finite() { rate } else { 0.0 },
+                    );
+                    prop_assert_eq!((left, right), (l, r), "a non-finite input counts as 0");
+                }
+            }
+        }
     }
 }

@@ -9,6 +9,7 @@
 use anyhow::Context;
 use clap::Parser;
 use iceoryx2::prelude::*;
+use reckon_config::serial::{DriveMode, InputFormat, SerialConfig};
 use reckon_ipc_types::{
     Compass, Create2Sensors, WheelSpeedCommand, heartbeat_state, link_state, registry,
 };
@@ -47,55 +48,6 @@ struct Args {
     /// Stop the wheels after this long without a valid command [ms].
     #[arg(long)]
     dead_man_ms: Option<u64>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-enum DriveMode {
-    Safe,
-    Full,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-enum InputFormat {
-    Oi,
-    Ascii,
-}
-
-#[derive(Debug, Clone, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct SerialConfig {
-    port: PathBuf,
-    mode: DriveMode,
-    input: InputFormat,
-    dead_man_ms: u64,
-    reconnect_initial_ms: u64,
-    reconnect_max_ms: u64,
-    link_timeout_ms: u64,
-    /// Counter modulus of the ASCII input's wheel counts: 65536 (AVR int), 4294967296, or 0.
-    ascii_counter_modulus: u64,
-}
-
-impl Default for SerialConfig {
-    fn default() -> Self {
-        Self {
-            port: PathBuf::from("/dev/ttyUSB0"),
-            mode: DriveMode::Safe,
-            input: InputFormat::Oi,
-            dead_man_ms: 250,
-            reconnect_initial_ms: 100,
-            reconnect_max_ms: 2000,
-            link_timeout_ms: 500,
-            ascii_counter_modulus: 1 << 16,
-        }
-    }
-}
-
-#[derive(Debug, Default, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct ConfigFile {
-    serial: SerialConfig,
 }
 
 /// Most frames one read can complete (1024 bytes of the shortest lines).
@@ -147,10 +99,8 @@ fn main() {
 }
 
 fn load_config(args: &Args) -> anyhow::Result<SerialConfig> {
-    let mut config = match &args.config {
-        Some(path) => reckon_kit::config::load::<ConfigFile>(path)?.value.serial,
-        None => SerialConfig::default(),
-    };
+    // The [serial] table of the daemon's file (`--config {config}`), then the flags.
+    let mut config = reckon_config::serial::load(args.config.as_deref())?;
     if let Some(port) = &args.port {
         config.port = port.clone();
     }
@@ -163,11 +113,9 @@ fn load_config(args: &Args) -> anyhow::Result<SerialConfig> {
     if let Some(ms) = args.dead_man_ms {
         config.dead_man_ms = ms;
     }
-    anyhow::ensure!(config.dead_man_ms > 0, "dead_man_ms must be positive");
-    anyhow::ensure!(
-        config.reconnect_initial_ms > 0,
-        "reconnect_initial_ms must be positive"
-    );
+    if let Err((key, message)) = reckon_config::serial::check_values(&config) {
+        anyhow::bail!("{key} (after the command-line flags): {message}");
+    }
     Ok(config)
 }
 
