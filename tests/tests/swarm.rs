@@ -338,14 +338,45 @@ fn three_robots_and_a_ground_station_commands_losses_and_returns() {
         station.events
     );
 
-    harness.signal(launcher, nix::sys::signal::Signal::SIGTERM);
+    // `reckon down` under the launcher's prefix stops every robot, and the launcher with them.
+    let (ok, stdout, stderr) = harness.reckon(&["down"]);
+    assert!(ok, "reckon down: {stdout}{stderr}");
     assert!(
         harness
             .wait_exit(launcher, Duration::from_secs(30))
             .is_some(),
-        "reckon up --robots did not stop on SIGTERM"
+        "reckon up --robots did not end after reckon down"
     );
     harness.signal(station.pid, nix::sys::signal::Signal::SIGTERM);
+}
+
+#[test]
+fn swarm_once_prints_one_snapshot_and_exits() {
+    let harness = Harness::new("swarm_once", Duration::from_secs(30));
+    for json in [true, false] {
+        let mut args = vec![
+            "swarm",
+            "--once",
+            "--wait-s",
+            "0.5",
+            "--no-multicast",
+            "--listen",
+            "tcp/127.0.0.1:0",
+        ];
+        if json {
+            args.push("--json");
+        }
+        let (ok, stdout, stderr) = harness.reckon(&args);
+        assert!(ok, "{stdout}{stderr}");
+        if json {
+            let lines: Vec<&str> = stdout.lines().collect();
+            assert_eq!(lines.len(), 1, "one snapshot: {stdout}");
+            let snapshot: Value = serde_json::from_str(lines[0]).expect("JSON");
+            assert_eq!(snapshot["robots"], serde_json::json!([]));
+        } else {
+            assert!(!stdout.is_empty(), "a table");
+        }
+    }
 }
 
 #[test]

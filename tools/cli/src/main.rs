@@ -115,10 +115,11 @@ enum Command {
     /// Look into MCAP recordings.
     #[command(subcommand)]
     Log(log::LogCommand),
-    /// Stop every service and the daemon.
+    /// Stop every service and the daemon (or, without a daemon under the prefix, every robot
+    /// of a `reckon up --robots N`).
     ///
     /// Example: reckon down
-    Down,
+    Down(stack::DownArgs),
 }
 
 fn main() {
@@ -139,7 +140,7 @@ fn main() {
         Command::Stop(args) => stack::stop(&prefix, &args),
         Command::Restart(args) => stack::restart(&prefix, &args),
         Command::Fault(command) => stack::fault(&prefix, &command),
-        Command::Down => stack::down(&prefix),
+        Command::Down(args) => stack::down(&prefix, &args),
         Command::Log(command) => log::log(&command),
         Command::Report(args) => report::report(&args),
         Command::Replay(args) => replay::replay_command(&prefix, &args),

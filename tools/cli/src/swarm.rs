@@ -113,6 +113,11 @@ pub fn swarm(args: &SwarmArgs) -> anyhow::Result<()> {
         let now_ns = reckon_kit::monotonic_ns();
         let events = swarm.tick(now_ns);
         report(&mut out, args, &events, &mut recent, started)?;
+        // With --once: one snapshot (table or JSON line) after --wait-s, then exit.
+        let once_done = args.once && started.elapsed().as_secs_f64() >= args.wait_s;
+        if args.once && !once_done {
+            continue;
+        }
         if args.json {
             let robots: Vec<_> = swarm.robots().map(|r| r.json(now_ns)).collect();
             writeln!(
@@ -121,11 +126,12 @@ pub fn swarm(args: &SwarmArgs) -> anyhow::Result<()> {
                 serde_json::json!({"robots": robots, "at_ns": now_ns})
             )?;
             out.flush()?;
-        } else if args.once {
-            if started.elapsed().as_secs_f64() >= args.wait_s {
-                write!(out, "{}", table(&swarm, now_ns))?;
+            if once_done {
                 return Ok(());
             }
+        } else if once_done {
+            write!(out, "{}", table(&swarm, now_ns))?;
+            return Ok(());
         } else {
             if terminal {
                 write!(out, "\x1b[H\x1b[2J")?;
