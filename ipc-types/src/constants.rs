@@ -2,7 +2,7 @@
 //!
 //! Everything else in reckon uses these by name. Sources: the iRobot Create 2 Open
 //! Interface specification (2016), libcreate's `CREATE_2` model, and the seed paper
-//! (Tan, Anglea, Wang), with the corrections recorded in `DESIGN.md`.
+//! (Tan, Anglea, Wang), with the corrections recorded in `docs/design-notes.md`.
 
 /// Wheel diameter [mm] (OI spec conversion formula; libcreate `CREATE_2`).
 pub const WHEEL_DIAMETER_MM: f64 = 72.0;

@@ -1,6 +1,6 @@
 //! Every sample that crosses a process boundary.
 //!
-//! Rules (DESIGN.md): `#[repr(C)]`, `Copy`, `ZeroCopySend`, a stable `#[type_name]`, the
+//! Rules (docs/design-notes.md, "Samples"): `#[repr(C)]`, `Copy`, `ZeroCopySend`, a stable `#[type_name]`, the
 //! common [`SampleHeader`] first, units in field names, the ENU frame (x forward/east,
 //! y left/north, yaw counter-clockwise from +x in radians). Every struct is laid out with
 //! explicit `reserved` bytes so that it has no implicit padding: its bytes are then exactly

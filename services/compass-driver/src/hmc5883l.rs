@@ -1,7 +1,7 @@
 //! The HMC5883L over any embedded-hal 1.0 `I2c` bus: identification, configuration with
 //! read-back, X/Z/Y MSB-first data, overflow, the one-sample gain lag, and the self test.
 //!
-//! Register facts are from the Honeywell datasheet (see `shared/reference/hmc5883l.md`).
+//! Register facts are from the Honeywell datasheet (see `docs/design-notes.md`, "Sources").
 
 use embedded_hal::i2c::{Error as _, ErrorKind, I2c, NoAcknowledgeSource};
 

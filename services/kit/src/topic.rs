@@ -46,7 +46,7 @@ pub enum Access {
 }
 
 /// Retries a transient iceoryx2 failure (concurrent cleanup of a dead node can make an open
-/// fail for a moment, see reference/iceoryx2.md).
+/// fail for a moment, see docs/design-notes.md, "Sources").
 fn with_retries<R, E: core::fmt::Debug>(
     what: &str,
     mut attempt: impl FnMut() -> Result<R, E>,

@@ -1,4 +1,4 @@
-//! Differential-drive dead reckoning with the paper's equations corrected (DESIGN.md):
+//! Differential-drive dead reckoning with the paper's equations corrected (docs/design-notes.md):
 //! cumulative heading, and integration along the arc.
 
 use reckon_ipc_types::constants::WHEEL_BASE_MM;

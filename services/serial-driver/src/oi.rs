@@ -2,7 +2,7 @@
 //! table, a streaming frame decoder that resynchronises after garbage, and packet encoders
 //! (used by the simulator). Pure: no I/O, no clock, no allocation after construction.
 //!
-//! All 16-bit values on the wire are big-endian. Facts: `shared/reference/create2-oi.md`.
+//! All 16-bit values on the wire are big-endian. Sources: `docs/design-notes.md`.
 
 /// Opcodes the project sends or serves.
 pub mod opcode {
