@@ -67,31 +67,12 @@ pub struct Settings {
 
 /// Reads the `[compass]` table of `path`, or the defaults when `None`.
 pub fn load(path: Option<&Path>) -> Result<Settings, ConfigError> {
-    match path {
-        Some(path) => {
-            let loaded: Loaded<File> = reckon_kit::config::load(path)?;
-            settings(&loaded)
-        }
-        None => {
-            let file = CompassConfig::default();
-            let loaded = Loaded {
-                value: File { compass: file },
-                path: "<defaults>".into(),
-                text: String::new(),
-            };
-            settings(&loaded)
-        }
-    }
+    settings(&reckon_kit::config::load_or_default::<File>(path)?)
 }
 
 /// Parses the `[compass]` table of `text` (named `path` in errors).
 pub fn parse(path: &Path, text: &str) -> Result<Settings, ConfigError> {
-    let value = reckon_kit::config::parse::<File>(path, text)?;
-    settings(&Loaded {
-        value,
-        path: path.to_path_buf(),
-        text: text.to_string(),
-    })
+    settings(&reckon_kit::config::parse_loaded::<File>(path, text)?)
 }
 
 fn settings(loaded: &Loaded<File>) -> Result<Settings, ConfigError> {

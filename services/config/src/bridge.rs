@@ -107,25 +107,12 @@ struct File {
 
 /// Reads `[bridge]` from `path` (defaults for what is missing; all defaults without a file).
 pub fn load(path: Option<&Path>) -> Result<Settings, ConfigError> {
-    let loaded = match path {
-        Some(path) => reckon_kit::config::load::<File>(path)?,
-        None => Loaded {
-            value: File::default(),
-            path: PathBuf::from("<defaults>"),
-            text: String::new(),
-        },
-    };
-    check(&loaded)
+    check(&reckon_kit::config::load_or_default::<File>(path)?)
 }
 
 /// Reads `[bridge]` from the text of the file `path` (defaults for what is missing).
 pub fn parse(path: &Path, text: &str) -> Result<Settings, ConfigError> {
-    let value: File = reckon_kit::config::parse(path, text)?;
-    check(&Loaded {
-        value,
-        path: path.to_path_buf(),
-        text: text.to_string(),
-    })
+    check(&reckon_kit::config::parse_loaded::<File>(path, text)?)
 }
 
 /// Checks a parsed file.

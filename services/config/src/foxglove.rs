@@ -15,7 +15,7 @@ use reckon_ipc_types::{Topic, registry};
 use reckon_kit::config::{ConfigError, Loaded};
 use serde::Deserialize;
 use std::net::IpAddr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// A per-topic rate limit as written.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -111,25 +111,12 @@ struct File {
 /// Reads `[foxglove]` from `path` (defaults for what is missing; all defaults without a file).
 /// Other tables of the file are the daemon's and other services'.
 pub fn load(path: Option<&Path>) -> Result<Settings, ConfigError> {
-    let loaded = match path {
-        Some(path) => reckon_kit::config::load::<File>(path)?,
-        None => Loaded {
-            value: File::default(),
-            path: PathBuf::from("<defaults>"),
-            text: String::new(),
-        },
-    };
-    check(&loaded)
+    check(&reckon_kit::config::load_or_default::<File>(path)?)
 }
 
 /// Reads `[foxglove]` from the text of the file `path` (defaults for what is missing).
 pub fn parse(path: &Path, text: &str) -> Result<Settings, ConfigError> {
-    let value: File = reckon_kit::config::parse(path, text)?;
-    check(&Loaded {
-        value,
-        path: path.to_path_buf(),
-        text: text.to_string(),
-    })
+    check(&reckon_kit::config::parse_loaded::<File>(path, text)?)
 }
 
 /// Checks a parsed file.

@@ -44,23 +44,12 @@ struct File {
 
 /// Reads `[pid]` from `path` (defaults without a file or a table).
 pub fn load(path: Option<&Path>) -> Result<PidGains, ConfigError> {
-    match path {
-        Some(path) => {
-            let loaded = reckon_kit::config::load::<File>(path)?;
-            check(&loaded)
-        }
-        None => Ok(PidGains::default()),
-    }
+    check(&reckon_kit::config::load_or_default::<File>(path)?)
 }
 
 /// Reads `[pid]` from the text of the file `path`.
 pub fn parse(path: &Path, text: &str) -> Result<PidGains, ConfigError> {
-    let value: File = reckon_kit::config::parse(path, text)?;
-    check(&Loaded {
-        value,
-        path: path.to_path_buf(),
-        text: text.to_string(),
-    })
+    check(&reckon_kit::config::parse_loaded::<File>(path, text)?)
 }
 
 fn check(loaded: &Loaded<File>) -> Result<PidGains, ConfigError> {

@@ -68,20 +68,12 @@ struct File {
 
 /// Reads `[serial]` from `path` (defaults without a file or a table).
 pub fn load(path: Option<&Path>) -> Result<SerialConfig, ConfigError> {
-    match path {
-        Some(path) => check(&reckon_kit::config::load::<File>(path)?),
-        None => Ok(SerialConfig::default()),
-    }
+    check(&reckon_kit::config::load_or_default::<File>(path)?)
 }
 
 /// Reads `[serial]` from the text of the file `path`.
 pub fn parse(path: &Path, text: &str) -> Result<SerialConfig, ConfigError> {
-    let value: File = reckon_kit::config::parse(path, text)?;
-    check(&Loaded {
-        value,
-        path: path.to_path_buf(),
-        text: text.to_string(),
-    })
+    check(&reckon_kit::config::parse_loaded::<File>(path, text)?)
 }
 
 /// The rules of `[serial]` on a configuration (also after the driver's flags changed it).

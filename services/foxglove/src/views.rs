@@ -190,17 +190,7 @@ impl Views {
         } else if topic == registry::DAEMON_EVENTS
             && let Some(event) = from_bytes::<DaemonEvent>(bytes)
         {
-            let text = format!(
-                "[{}] {}",
-                reckon_ipc_types::event_kind::name(event.kind),
-                event.message.as_str()
-            );
-            let name = if event.service.is_empty() {
-                "reckond"
-            } else {
-                event.service.as_str()
-            };
-            cdr::log(&mut self.cdr, log_time_ns, event.level, &text, name);
+            cdr::daemon_event_log(&mut self.cdr, log_time_ns, &event);
             out.view(View::Log, log_time_ns, &self.cdr.bytes);
         }
     }

@@ -81,6 +81,32 @@ pub fn load<T: DeserializeOwned>(path: &Path) -> Result<Loaded<T>, ConfigError> 
     })
 }
 
+/// Reads and parses `path`, or, without one, the defaults (named `<defaults>` in errors).
+pub fn load_or_default<T: DeserializeOwned + Default>(
+    path: Option<&Path>,
+) -> Result<Loaded<T>, ConfigError> {
+    match path {
+        Some(path) => load(path),
+        None => Ok(Loaded {
+            value: T::default(),
+            path: PathBuf::from("<defaults>"),
+            text: String::new(),
+        }),
+    }
+}
+
+/// Parses `text` as if read from `path`, keeping the text to point at keys in later checks.
+pub fn parse_loaded<T: DeserializeOwned>(
+    path: &Path,
+    text: &str,
+) -> Result<Loaded<T>, ConfigError> {
+    Ok(Loaded {
+        value: parse(path, text)?,
+        path: path.to_path_buf(),
+        text: text.to_string(),
+    })
+}
+
 /// Parses `text` as if read from `path`.
 pub fn parse<T: DeserializeOwned>(path: &Path, text: &str) -> Result<T, ConfigError> {
     toml::from_str(text).map_err(|error| {

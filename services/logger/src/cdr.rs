@@ -190,3 +190,18 @@ pub fn log(out: &mut CdrWriter, stamp_ns: u64, level: u8, message: &str, name: &
     out.string("");
     out.u32(0);
 }
+
+/// A daemon event as a `foxglove_msgs/msg/Log` line: `[kind] message`, named after its service.
+pub fn daemon_event_log(out: &mut CdrWriter, stamp_ns: u64, event: &reckon_ipc_types::DaemonEvent) {
+    let text = format!(
+        "[{}] {}",
+        reckon_ipc_types::event_kind::name(event.kind),
+        event.message.as_str()
+    );
+    let name = if event.service.is_empty() {
+        "reckond"
+    } else {
+        event.service.as_str()
+    };
+    log(out, stamp_ns, event.level, &text, name);
+}

@@ -234,17 +234,7 @@ impl Recorder {
             && let Some(event) =
                 reckon_ipc_types::layout::from_bytes::<reckon_ipc_types::DaemonEvent>(payload)
         {
-            let text = format!(
-                "[{}] {}",
-                reckon_ipc_types::event_kind::name(event.kind),
-                event.message.as_str()
-            );
-            let name = if event.service.is_empty() {
-                "reckond"
-            } else {
-                event.service.as_str()
-            };
-            cdr::log(&mut self.cdr, header.published_ns, event.level, &text, name);
+            cdr::daemon_event_log(&mut self.cdr, header.published_ns, &event);
             result = result
                 .and_then(|_| file.write_cdr(file.channels.log, header.published_ns, &self.cdr));
         }

@@ -165,18 +165,11 @@ fn bridged(bin_dir: &Path, seconds: f64, config: Option<&Path>) -> anyhow::Resul
 }
 
 fn robot_cpu(costs: &[ProcessCost]) -> f64 {
-    costs
-        .iter()
-        .filter(|c| c.name != "reckon-sim")
-        .map(|c| c.cpu_percent)
-        .sum()
+    crate::cost::robot_cpu(costs, &["reckon-sim"])
 }
 
 fn bridge_cost(costs: &[ProcessCost]) -> (f64, u64) {
-    costs
-        .iter()
-        .find(|c| c.name == "reckon-bridge")
-        .map_or((f64::NAN, 0), |c| (c.cpu_percent, c.rss_kib))
+    crate::cost::process_cost(costs, "reckon-bridge")
 }
 
 /// The Markdown section.

@@ -65,6 +65,24 @@ fn measure(pids: &[u32], seconds: f64, mut during: impl FnMut()) -> Vec<ProcessC
         .collect()
 }
 
+/// CPU of the robot's processes: every process of `costs` but those named in `excluded` (the
+/// simulator, the component a benchmark looks at) [% of one core].
+pub fn robot_cpu(costs: &[ProcessCost], excluded: &[&str]) -> f64 {
+    costs
+        .iter()
+        .filter(|c| !excluded.contains(&c.name.as_str()))
+        .map(|c| c.cpu_percent)
+        .sum()
+}
+
+/// CPU [%] and RSS [KiB] of the process `name` in `costs` (NaN, 0 if it is not there).
+pub fn process_cost(costs: &[ProcessCost], name: &str) -> (f64, u64) {
+    costs
+        .iter()
+        .find(|c| c.name == name)
+        .map_or((f64::NAN, 0), |c| (c.cpu_percent, c.rss_kib))
+}
+
 struct Daemon {
     child: Child,
     prefix: String,

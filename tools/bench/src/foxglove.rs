@@ -90,18 +90,7 @@ fn with_viewers(bin_dir: &Path, seconds: f64, viewers: usize) -> anyhow::Result<
 }
 
 fn robot_cpu(costs: &[ProcessCost]) -> f64 {
-    costs
-        .iter()
-        .filter(|c| c.name != "reckon-sim" && c.name != "reckon-foxglove")
-        .map(|c| c.cpu_percent)
-        .sum()
-}
-
-fn foxglove_cost(costs: &[ProcessCost]) -> (f64, u64) {
-    costs
-        .iter()
-        .find(|c| c.name == "reckon-foxglove")
-        .map_or((f64::NAN, 0), |c| (c.cpu_percent, c.rss_kib))
+    crate::cost::robot_cpu(costs, &["reckon-sim", "reckon-foxglove"])
 }
 
 /// The Markdown section.
@@ -117,7 +106,7 @@ pub fn report(bin_dir: &Path, seconds: f64) -> anyhow::Result<String> {
     for viewers in [0, 1, 4] {
         eprintln!("  the live view with {viewers} viewer(s), {seconds:.0} s");
         let run = with_viewers(bin_dir, seconds, viewers)?;
-        let (cpu, rss) = foxglove_cost(&run.costs);
+        let (cpu, rss) = crate::cost::process_cost(&run.costs, "reckon-foxglove");
         let received = if run.viewers.is_empty() {
             "–".to_string()
         } else {
