@@ -34,38 +34,25 @@ struct Args {
 }
 
 fn main() {
-    reckon_kit::build_info::answer_query();
-    reckon_kit::logging::init();
-    let args = Args::parse();
-    let mut settings = match config::load(args.config.as_deref()) {
-        Ok(settings) => settings,
-        Err(error) => {
-            tracing::error!("{error}");
-            eprintln!("reckon-compass-driver: {error}");
-            std::process::exit(2);
+    reckon_kit::service::main(|args: Args| {
+        let mut settings = config::load(args.config.as_deref())?;
+        if let Some(bus) = &args.bus {
+            settings.file.bus = bus.clone();
         }
-    };
-    if let Some(bus) = &args.bus {
-        settings.file.bus = bus.clone();
-    }
-    let result = match settings.file.bus.strip_prefix("sim:") {
-        Some(socket) => {
-            let socket = PathBuf::from(socket);
-            run(&args, &settings, || Ok(SimI2c::new(&socket)))
+        match settings.file.bus.strip_prefix("sim:") {
+            Some(socket) => {
+                let socket = PathBuf::from(socket);
+                run(&args, &settings, || Ok(SimI2c::new(&socket)))
+            }
+            None => {
+                let node = settings.file.bus.clone();
+                run(&args, &settings, || {
+                    linux_embedded_hal::I2cdev::new(&node)
+                        .map_err(|e| format!("cannot open {node}: {e}"))
+                })
+            }
         }
-        None => {
-            let node = settings.file.bus.clone();
-            run(&args, &settings, || {
-                linux_embedded_hal::I2cdev::new(&node)
-                    .map_err(|e| format!("cannot open {node}: {e}"))
-            })
-        }
-    };
-    if let Err(error) = result {
-        tracing::error!("{error:#}");
-        eprintln!("reckon-compass-driver: {error:#}");
-        std::process::exit(1);
-    }
+    });
 }
 
 /// Retry delays after a failed (re)configuration.

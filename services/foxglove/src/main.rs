@@ -54,13 +54,7 @@ const DRAIN_PERIOD: Duration = Duration::from_millis(25);
 const COMMAND_QUEUE: usize = 64;
 
 fn main() {
-    reckon_kit::build_info::answer_query();
-    reckon_kit::logging::init();
-    let args = Args::parse();
-    if let Err(error) = run(&args) {
-        tracing::error!("{error:#}");
-        std::process::exit(1);
-    }
+    reckon_kit::service::main(|args: Args| run(&args));
 }
 
 /// A subscriber of any topic, as the live view drains it.

@@ -21,6 +21,7 @@ pub mod logging;
 pub mod node;
 pub mod procfs;
 pub mod rate;
+pub mod service;
 pub mod signals;
 pub mod topic;
 

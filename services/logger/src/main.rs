@@ -71,13 +71,7 @@ impl TopicVisitor for Subscribe<'_> {
 }
 
 fn main() {
-    reckon_kit::build_info::answer_query();
-    reckon_kit::logging::init();
-    let args = Args::parse();
-    if let Err(error) = run(&args) {
-        tracing::error!("{error:#}");
-        std::process::exit(1);
-    }
+    reckon_kit::service::main(|args: Args| run(&args));
 }
 
 fn run(args: &Args) -> anyhow::Result<()> {

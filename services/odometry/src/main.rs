@@ -35,13 +35,7 @@ struct Args {
 }
 
 fn main() {
-    reckon_kit::build_info::answer_query();
-    reckon_kit::logging::init();
-    let args = Args::parse();
-    if let Err(error) = run(&args) {
-        tracing::error!("{error:#}");
-        std::process::exit(1);
-    }
+    reckon_kit::service::main(|args: Args| run(&args));
 }
 
 fn restore(path: &PathBuf, fresh: bool) -> Checkpoint {

@@ -89,13 +89,7 @@ impl Shared {
 }
 
 fn main() {
-    reckon_kit::build_info::answer_query();
-    reckon_kit::logging::init();
-    let args = Args::parse();
-    if let Err(error) = run(args) {
-        tracing::error!("{error:#}");
-        std::process::exit(1);
-    }
+    reckon_kit::service::main(run);
 }
 
 fn load_config(args: &Args) -> anyhow::Result<SerialConfig> {
