@@ -131,6 +131,10 @@ pub struct DaemonConfig {
     /// This robot's id on the network (`{robot_id}`; `--robot-id` and RECKON_ROBOT_ID
     /// override it; default: the host name).
     pub robot_id: Option<String>,
+    /// Whether the control API takes fault injections (`reckon fault kill`, `hang`): on in
+    /// simulation, off on a robot (the default). Stop, start, restart and shutdown stay.
+    #[serde(default)]
+    pub allow_fault_injection: bool,
     /// Where the daemon writes its log; relative paths are relative to the config file.
     #[serde(default = "default_log_dir")]
     pub log_dir: PathBuf,

@@ -140,6 +140,9 @@ struct Service {
     resume_at_ns: Option<u64>,
 }
 
+/// The longest `reckon fault hang` the control API takes [ms].
+pub const MAX_HANG_MS: u32 = 600_000;
+
 /// Everything the daemon runs with.
 pub struct Options {
     /// The validated configuration.
@@ -727,6 +730,38 @@ impl Supervisor {
             .as_ref()
             .map(|p| p.pid)
             .unwrap_or(0);
+        if matches!(
+            request.operation,
+            control_operation::KILL | control_operation::HANG
+        ) {
+            if !self.options.config.config.allow_fault_injection {
+                self.event(
+                    event_kind::COMMAND,
+                    log_level::WARNING,
+                    Some(index),
+                    (pid, request.signal, 0),
+                    "fault injection refused (allow_fault_injection is off)",
+                );
+                return reply(
+                    false,
+                    format!(
+                        "fault injection is off in {}: set allow_fault_injection = true to kill or hang services (stop, start and restart work)",
+                        self.options.config.path.display()
+                    ),
+                );
+            }
+            if request.operation == control_operation::HANG
+                && !(1..=MAX_HANG_MS).contains(&request.duration_ms)
+            {
+                return reply(
+                    false,
+                    format!(
+                        "a hang lasts 1 to {MAX_HANG_MS} ms, not {}",
+                        request.duration_ms
+                    ),
+                );
+            }
+        }
         match request.operation {
             control_operation::START | control_operation::RESTART => {
                 let restart = request.operation == control_operation::RESTART;

@@ -132,3 +132,60 @@ fn every_fault_command_has_its_effect_and_is_logged_as_an_event() {
     eprintln!("injected: {injected:?}; daemon/events messages logged: {events_logged}");
     assert!(events_logged >= 5, "{stdout}");
 }
+
+/// Under a configuration without `allow_fault_injection` (the robot's), `reckon fault kill`
+/// and `hang` are refused with a clear error and the service keeps running; stop, start and
+/// restart still work.
+#[test]
+fn fault_injection_is_refused_unless_the_configuration_allows_it() {
+    let harness = Harness::new("fault_policy", Duration::from_secs(90));
+    let shipped = std::fs::read_to_string(harness.shipped_config(true)).expect("config");
+    assert!(shipped.contains("allow_fault_injection = true"));
+    let config = harness.write_file(
+        "robot-like.toml",
+        &shipped.replace(
+            "allow_fault_injection = true",
+            "allow_fault_injection = false",
+        ),
+    );
+    let mut daemon = harness.command("reckond");
+    daemon.arg(&config);
+    harness.spawn(daemon);
+    let pid_of = |service: &str| {
+        harness
+            .service_status(service)
+            .filter(|row| row["state"] == "running")
+            .and_then(|row| row["pid"].as_u64())
+    };
+    assert!(
+        wait_until(Duration::from_secs(20), || pid_of("odometry").is_some()),
+        "the stack did not come up"
+    );
+    let before = pid_of("odometry");
+    for args in [
+        &["fault", "kill", "odometry", "--signal", "KILL"][..],
+        &["fault", "hang", "odometry", "--for", "2000"][..],
+    ] {
+        let (ok, stdout, stderr) = harness.reckon(args);
+        assert!(!ok, "{args:?} was accepted: {stdout}");
+        assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+        assert!(stderr.contains("allow_fault_injection"), "{stderr}");
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    let row = harness.service_status("odometry").expect("status");
+    assert_eq!(row["state"], "running", "{row}");
+    assert_eq!(
+        pid_of("odometry"),
+        before,
+        "the refused kill changed the process"
+    );
+    assert_eq!(row["restarts"], 0, "{row}");
+    // What stays: restart.
+    let (ok, _, stderr) = harness.reckon(&["restart", "odometry"]);
+    assert!(ok, "{stderr}");
+    assert!(
+        wait_until(Duration::from_secs(10), || pid_of("odometry")
+            .is_some_and(|pid| Some(pid) != before)),
+        "restart did not replace the process"
+    );
+}
