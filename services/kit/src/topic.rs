@@ -265,6 +265,15 @@ impl<T: Sample> TopicReader<T> {
         Self::with_access(node, topic, options, Access::OpenOrCreate)
     }
 
+    /// A reader that only opens an existing service (for tools).
+    pub fn open_existing(
+        node: &IpcNode,
+        topic: &'static Topic,
+        options: SubscriberOptions,
+    ) -> anyhow::Result<Self> {
+        Self::with_access(node, topic, options, Access::OpenOnly)
+    }
+
     fn with_access(
         node: &IpcNode,
         topic: &'static Topic,
@@ -322,6 +331,15 @@ impl<T: Sample> TopicReader<T> {
                 }
             }
         }
+    }
+}
+
+impl<T: Sample> TopicReader<T> {
+    /// The newest queued sample, dropping older ones.
+    pub fn latest(&self) -> anyhow::Result<Option<T>> {
+        let mut newest = None;
+        self.drain(|sample| newest = Some(*sample))?;
+        Ok(newest)
     }
 }
 

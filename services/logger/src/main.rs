@@ -6,8 +6,8 @@ use clap::Parser;
 use iceoryx2::prelude::*;
 use reckon_ipc_types::registry::TopicVisitor;
 use reckon_ipc_types::{Sample, TOPICS, Topic, heartbeat_state};
-use reckon_kit::topic::SubscriberOptions;
-use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicSubscriber};
+use reckon_kit::topic::{SubscriberOptions, TopicReader};
+use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode};
 use reckon_logger::files::{self, FileOptions};
 use reckon_logger::recorder::Recorder;
 use std::collections::BTreeMap;
@@ -43,7 +43,7 @@ trait Recordable {
     fn drain_into(&self, recorder: &mut Recorder) -> anyhow::Result<usize>;
 }
 
-impl<T: Sample> Recordable for TopicSubscriber<T> {
+impl<T: Sample> Recordable for TopicReader<T> {
     fn drain_into(&self, recorder: &mut Recorder) -> anyhow::Result<usize> {
         let topic = self.topic();
         self.drain_with_origin(|sample, origin| {
@@ -65,7 +65,7 @@ impl TopicVisitor for Subscribe<'_> {
     type Output = anyhow::Result<Box<dyn Recordable>>;
     fn visit<T: Sample>(self, topic: &'static Topic) -> Self::Output {
         let subscriber =
-            TopicSubscriber::<T>::new(self.0, topic, SubscriberOptions::everything(topic))?;
+            TopicReader::<T>::new(self.0, topic, SubscriberOptions::everything(topic))?;
         Ok(Box::new(subscriber))
     }
 }
@@ -153,8 +153,8 @@ fn run(args: &Args) -> anyhow::Result<()> {
     }
     let mut heartbeat = HeartbeatPublisher::new(&node, "logger")?;
     // The logger is not on the control path: it wakes every 50 ms and drains every queue in
-    // one batch (each holds 5 s), instead of once per sample on ~10 topics: a tenth of the
-    // wake-ups, the same data.
+    // one batch (each holds 5 s), instead of once per sample on ~10 topics. Its readers have
+    // no listeners, so the publishers do not notify it per sample either.
     let waitset = node.waitset()?;
     let batch = waitset
         .attach_interval(BATCH_PERIOD)

@@ -9,8 +9,9 @@ use ratatui::widgets::{Block, Borders, Paragraph, Row, Table};
 use reckon_ipc_types::constants::wrap_angle;
 use reckon_ipc_types::registry::{self, Sample, TOPICS, Topic, TopicVisitor};
 use reckon_ipc_types::{Compass, Create2Sensors, DaemonStatus, Pose, link_state, service_state};
+use reckon_kit::topic::TopicReader;
 use reckon_kit::topic::{Access, SubscriberOptions, pubsub_service};
-use reckon_kit::{IpcNode, Prefix, TopicSubscriber, monotonic_ns};
+use reckon_kit::{IpcNode, Prefix, monotonic_ns};
 use std::collections::HashMap;
 use std::time::Duration;
 
@@ -46,7 +47,7 @@ impl TopicVisitor for Watch<'_> {
             buffer_size: reckon_kit::topic::max_buffer_size(topic),
             history: 0,
         };
-        let subscriber = TopicSubscriber::<T>::open_existing(self.0, topic, options).ok()?;
+        let subscriber = TopicReader::<T>::open_existing(self.0, topic, options).ok()?;
         let service = pubsub_service::<T>(self.0, topic, Access::OpenOnly).ok()?;
         let mut last_sequence: HashMap<u64, u64> = HashMap::new();
         Some(Box::new(move |stats| {
@@ -74,9 +75,9 @@ impl TopicVisitor for Watch<'_> {
 }
 
 struct Robot {
-    pose: Option<TopicSubscriber<Pose>>,
-    sensors: Option<TopicSubscriber<Create2Sensors>>,
-    compass: Option<TopicSubscriber<Compass>>,
+    pose: Option<TopicReader<Pose>>,
+    sensors: Option<TopicReader<Create2Sensors>>,
+    compass: Option<TopicReader<Compass>>,
     last_pose: Option<Pose>,
     last_sensors: Option<Create2Sensors>,
     last_compass: Option<Compass>,
@@ -84,7 +85,7 @@ struct Robot {
 
 struct Top {
     node: IpcNode,
-    status: Option<TopicSubscriber<DaemonStatus>>,
+    status: Option<TopicReader<DaemonStatus>>,
     last_status: Option<DaemonStatus>,
     watches: Vec<Option<Drain>>,
     stats: Vec<TopicStats>,
@@ -96,12 +97,12 @@ struct Top {
 
 fn latest<T: Sample>(
     node: &IpcNode,
-    slot: &mut Option<TopicSubscriber<T>>,
+    slot: &mut Option<TopicReader<T>>,
     topic: &'static Topic,
     last: &mut Option<T>,
 ) {
     if slot.is_none() {
-        *slot = TopicSubscriber::<T>::open_existing(
+        *slot = TopicReader::<T>::open_existing(
             node,
             topic,
             SubscriberOptions {
