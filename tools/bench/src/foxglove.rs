@@ -17,12 +17,6 @@ fn client_script() -> anyhow::Result<PathBuf> {
     Ok(dir.join("foxglove_client.mjs"))
 }
 
-fn free_port() -> anyhow::Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
-}
-
 /// One run: the stack's costs and what each viewer received [messages/s, bytes/s].
 struct Run {
     costs: Vec<ProcessCost>,
@@ -30,7 +24,7 @@ struct Run {
 }
 
 fn with_viewers(bin_dir: &Path, seconds: f64, viewers: usize) -> anyhow::Result<Run> {
-    let port = free_port()?;
+    let port = crate::bridge::free_port()?;
     let dir = std::env::temp_dir().join(format!(
         "reckon-bench-foxglove-{}-{viewers}",
         std::process::id()
