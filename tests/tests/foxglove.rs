@@ -159,6 +159,20 @@ fn foxglove_client_sees_every_topic_and_cannot_command_when_commands_are_off() {
     let harness = Harness::new("foxglove_off", Duration::from_secs(150));
     let port = free_port();
     start(&harness, port, false);
+    // A viewer that stops reading (SIGSTOP: its socket fills) must hold back neither the
+    // server nor the other viewer: the second one's 50 poses below stay consecutive.
+    let mut stalled = node_script("foxglove_client.mjs");
+    stalled.args([
+        "--url",
+        &format!("ws://127.0.0.1:{port}"),
+        "--watch-s",
+        "120",
+    ]);
+    stalled.stdout(std::process::Stdio::null());
+    let stalled = harness.spawn(stalled);
+    std::thread::sleep(Duration::from_secs(2));
+    harness.signal(stalled, nix::sys::signal::Signal::SIGSTOP);
+    std::thread::sleep(Duration::from_secs(3));
     let report = client(&harness, port, "off");
     check_streams(&report);
     let capabilities = report["server"]["capabilities"].to_string();
@@ -179,6 +193,12 @@ fn foxglove_client_sees_every_topic_and_cannot_command_when_commands_are_off() {
         wrap_deg(after - before).abs() < 2.0,
         "the robot turned from {before:.1}° to {after:.1}° on a refused setpoint"
     );
+    assert_eq!(
+        restarts(&harness, "foxglove"),
+        0,
+        "the stalled viewer restarted the server"
+    );
+    harness.signal(stalled, nix::sys::signal::Signal::SIGKILL);
 }
 
 #[test]
