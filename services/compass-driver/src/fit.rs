@@ -225,4 +225,40 @@ mod tests {
         ));
         assert_eq!(fit_calibration(&half[..10]), Err(FitError::TooFew(10)));
     }
+
+    mod properties {
+        //! Arbitrary point clouds (NaN, ±inf, huge, degenerate): the fit never panics, and what
+        //! it returns is finite.
+        use super::*;
+        use proptest::prelude::*;
+
+        fn any_f64() -> impl Strategy<Value = f64> {
+            prop_oneof![
+                any::<f64>(),
+                Just(f64::NAN),
+                Just(f64::INFINITY),
+                Just(1e308),
+                Just(0.0),
+                -0.6f64..0.6,
+            ]
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(100_000))]
+
+            #[test]
+            fn the_fit_never_panics_and_returns_finite_numbers(
+                points in proptest::collection::vec((any_f64(), any_f64()), 0..24),
+            ) {
+                let points: Vec<[f64; 2]> = points.into_iter().map(|(x, y)| [x, y]).collect();
+                if let Ok(fit) = fit_calibration(&points) {
+                    let c = fit.calibration;
+                    prop_assert!(c.hard_iron_gauss.iter().all(|v| v.is_finite()));
+                    prop_assert!(c.soft_iron.iter().flatten().all(|v| v.is_finite()));
+                    prop_assert!(c.reference_field_gauss.is_finite() && c.reference_field_gauss > 0.0);
+                    prop_assert!(fit.residual_before_gauss.is_finite() && fit.residual_after_gauss.is_finite());
+                }
+            }
+        }
+    }
 }

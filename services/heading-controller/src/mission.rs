@@ -79,7 +79,7 @@ impl Controller {
                 let error = wrap_angle(setpoint.yaw_rad - pose.yaw_rad);
                 if error.abs() < TURN_TOLERANCE_RAD && pose.yaw_rate_rad_s.abs() < 0.05 {
                     let since = *self.settled_since_ns.get_or_insert(now_ns);
-                    if now_ns - since > 300_000_000 {
+                    if now_ns.saturating_sub(since) > 300_000_000 {
                         self.setpoint = None;
                         self.pid.reset();
                         return Err(StopReason::TurnDone);
@@ -153,5 +153,54 @@ mod tests {
             Ok((500, -500)),
             "clamped to the Create's limit"
         );
+    }
+
+    mod properties {
+        //! Arbitrary setpoints and poses (NaN, ±inf, ±1e308, any mode and deadline, time going
+        //! backwards): never a panic, wheel speeds always within the Create's limits.
+        use super::*;
+        use proptest::prelude::*;
+        use reckon_ipc_types::constants::MAX_WHEEL_SPEED_MM_S;
+
+        fn any_f64() -> impl Strategy<Value = f64> {
+            prop_oneof![
+                any::<f64>(),
+                Just(f64::NAN),
+                Just(f64::INFINITY),
+                Just(f64::NEG_INFINITY),
+                Just(1e308),
+                Just(-1e308),
+                -4.0f64..4.0,
+            ]
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(100_000))]
+
+            #[test]
+            fn the_controller_never_panics_and_commands_within_limits(
+                mode in 0u8..6,
+                yaw in any_f64(),
+                speed in any_f64(),
+                deadline in prop_oneof![Just(0u64), any::<u64>()],
+                poses in proptest::collection::vec((any_f64(), any_f64(), any::<u64>(), 0u8..3), 1..5),
+            ) {
+                let mut controller = Controller::default();
+                controller.on_setpoint(&HeadingSetpoint {
+                    mode,
+                    yaw_rad: yaw,
+                    speed_mm_s: speed,
+                    deadline_ns: deadline,
+                    ..HeadingSetpoint::default()
+                });
+                for (pose_yaw, yaw_rate, now, valid) in poses {
+                    let mut pose = Pose { yaw_rad: pose_yaw, yaw_rate_rad_s: yaw_rate, valid, ..Pose::default() };
+                    pose.header.acquired_ns = now;
+                    if let Ok((left, right)) = controller.on_pose(&pose, now) {
+                        prop_assert!(left.abs() <= MAX_WHEEL_SPEED_MM_S && right.abs() <= MAX_WHEEL_SPEED_MM_S);
+                    }
+                }
+            }
+        }
     }
 }

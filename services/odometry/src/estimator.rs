@@ -584,4 +584,91 @@ mod tests {
         };
         assert_eq!(bits(&a), bits(&b));
     }
+
+    mod properties {
+        //! Arbitrary sensor frames (any counters, commands, times, link states) and compass
+        //! samples (NaN, ±inf, any variance and field ratio): never a panic, and every pose the
+        //! estimator publishes is finite.
+        use super::*;
+        use proptest::prelude::*;
+
+        fn any_f64() -> impl Strategy<Value = f64> {
+            prop_oneof![
+                any::<f64>(),
+                Just(f64::NAN),
+                Just(f64::INFINITY),
+                Just(f64::NEG_INFINITY),
+                Just(1e308),
+                -4.0f64..4.0,
+            ]
+        }
+
+        fn any_f32() -> impl Strategy<Value = f32> {
+            prop_oneof![
+                any::<f32>(),
+                Just(f32::NAN),
+                Just(f32::INFINITY),
+                0.0f32..2.0
+            ]
+        }
+
+        fn finite(pose: &Pose) -> bool {
+            [
+                pose.x_m,
+                pose.y_m,
+                pose.yaw_rad,
+                pose.linear_speed_m_s,
+                pose.yaw_rate_rad_s,
+            ]
+            .iter()
+            .chain(pose.covariance.iter())
+            .all(|v| v.is_finite())
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(100_000))]
+
+            #[test]
+            fn the_estimator_never_panics_and_its_poses_are_finite(
+                frames in proptest::collection::vec(
+                    (any::<u16>(), any::<u16>(), any::<i16>(), any::<i16>(), 0u64..10_000_000_000, any::<u8>(), 0u8..4),
+                    1..6,
+                ),
+                compass in proptest::collection::vec((any_f64(), any_f32(), any_f32(), any::<u8>(), any::<u64>()), 0..4),
+            ) {
+                let mut estimator = Estimator::default();
+                let mut t = 0u64;
+                for (left, right, req_left, req_right, step_ns, bumps, link) in frames {
+                    t = t.saturating_add(step_ns);
+                    let mut sample = Create2Sensors {
+                        left_encoder_counts: left,
+                        right_encoder_counts: right,
+                        requested_left_mm_s: req_left,
+                        requested_right_mm_s: req_right,
+                        bumps_wheel_drops: bumps,
+                        link_state: if link == 0 { link_state::UP } else { link },
+                        ..Create2Sensors::default()
+                    };
+                    sample.header.acquired_ns = t;
+                    if let Some(estimates) = estimator.on_sensors(&sample) {
+                        prop_assert!(finite(&estimates.fused), "{:?}", estimates.fused);
+                        prop_assert!(finite(&estimates.dead_reckoning), "{:?}", estimates.dead_reckoning);
+                    }
+                }
+                for (yaw, variance, ratio, valid, at_ns) in compass {
+                    let mut sample = Compass {
+                        yaw_rad: yaw,
+                        yaw_variance_rad2: variance,
+                        field_norm_ratio: ratio,
+                        valid,
+                        ..Compass::default()
+                    };
+                    sample.header.acquired_ns = at_ns;
+                    let _ = estimator.on_compass(&sample);
+                    prop_assert!(estimator.ekf.state.iter().all(|v| v.is_finite()), "{:?}", estimator.ekf.state);
+                    prop_assert!(estimator.ekf.covariance.iter().all(|v| v.is_finite()));
+                }
+            }
+        }
+    }
 }

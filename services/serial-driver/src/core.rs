@@ -139,4 +139,34 @@ mod tests {
             (50, 50, DriveReason::Commanded)
         );
     }
+
+    mod properties {
+        //! Arbitrary commands, validity times and clocks: never a panic, the wheels always within
+        //! ±500 mm/s, and stopped once the dead-man time has passed.
+        use super::*;
+        use proptest::prelude::*;
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(100_000))]
+
+            #[test]
+            fn arbitration_never_panics_and_stays_within_limits(
+                dead_man_ns in any::<u64>(),
+                commands in proptest::collection::vec((any::<i16>(), any::<i16>(), any::<u64>(), any::<u64>(), any::<bool>()), 1..5),
+                now in any::<u64>(),
+            ) {
+                let mut arbiter = DriveArbiter::new(dead_man_ns);
+                for (left, right, valid_until_ns, at_ns, dropped) in commands {
+                    arbiter.on_wheel_drop(dropped);
+                    arbiter.on_command(&WheelSpeedCommand { left_mm_s: left, right_mm_s: right, valid_until_ns, ..WheelSpeedCommand::default() }, at_ns);
+                    let _ = arbiter.next_deadline_ns();
+                }
+                let (left, right, reason) = arbiter.wheel_speeds(now);
+                prop_assert!(left.abs() <= 500 && right.abs() <= 500);
+                if reason != DriveReason::Commanded {
+                    prop_assert_eq!((left, right), (0, 0));
+                }
+            }
+        }
+    }
 }
