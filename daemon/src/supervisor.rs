@@ -116,6 +116,8 @@ impl SynchronousMultiplexing for ChildSignals {}
 struct Running {
     child: Child,
     pid: u32,
+    /// The spawn generation handed to it (`RECKON_GENERATION`): only its beats count.
+    generation: u32,
     started_ns: u64,
 }
 
@@ -177,6 +179,7 @@ pub struct Supervisor {
     next_status_ns: u64,
     next_safe_stop_ns: u64,
     rng_state: u64,
+    next_generation: u32,
     options: Options,
     shutdown: bool,
     ready_notified: bool,
@@ -230,6 +233,8 @@ impl Supervisor {
             next_status_ns: 0,
             next_safe_stop_ns: 0,
             rng_state: monotonic_ns() | 1,
+            // Not 0 (a process started by hand), and not the same after a daemon restart.
+            next_generation: (monotonic_ns() as u32) | 1,
             options,
             shutdown: false,
             ready_notified: false,
@@ -296,6 +301,8 @@ impl Supervisor {
 
     fn spawn(&mut self, index: usize) {
         let now = monotonic_ns();
+        let generation = self.next_generation;
+        self.next_generation = self.next_generation.wrapping_add(1).max(1);
         let service = &self.services[index];
         let program = self.resolve_command(&service.config.command);
         let args: Vec<String> = service.config.args.iter().map(|a| self.expand(a)).collect();
@@ -307,6 +314,10 @@ impl Supervisor {
             .env("RECKON_ROBOT_ID", &self.options.robot_id)
             .env("RECKON_SERVICE", &service.name)
             .env("RECKON_RESTART", service.restarts.to_string())
+            .env(
+                reckon_kit::heartbeat::GENERATION_ENV,
+                generation.to_string(),
+            )
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
@@ -342,6 +353,7 @@ impl Supervisor {
                 service.process = Some(Running {
                     child,
                     pid,
+                    generation,
                     started_ns: now,
                 });
                 service.state = service_state::STARTING;
@@ -554,11 +566,11 @@ impl Supervisor {
     }
 
     fn on_heartbeat(&mut self, heartbeat: &Heartbeat, now: u64) {
-        let Some(index) = self
-            .services
-            .iter()
-            .position(|s| s.process.as_ref().is_some_and(|p| p.pid == heartbeat.pid))
-        else {
+        let Some(index) = self.services.iter().position(|s| {
+            s.process
+                .as_ref()
+                .is_some_and(|p| p.pid == heartbeat.pid && p.generation == heartbeat.generation)
+        }) else {
             return;
         };
         self.services[index].last_heartbeat_ns = now;

@@ -154,7 +154,7 @@ fn sizes_and_alignments_are_pinned() {
             "Heartbeat",
             size_of::<Heartbeat>(),
             align_of::<Heartbeat>(),
-            64,
+            72,
             8,
         ),
         (
@@ -333,9 +333,10 @@ fn field_offsets_are_pinned() {
         [
             ("header", 0),
             ("pid", 24),
-            ("state", 28),
-            ("reserved", 29),
-            ("service", 32)
+            ("generation", 28),
+            ("state", 32),
+            ("reserved", 33),
+            ("service", 40)
         ]
     );
     assert_eq!(

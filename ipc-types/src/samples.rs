@@ -520,17 +520,22 @@ wire_struct! {
         pub header: SampleHeader,
         /// Process id of the service.
         pub pid: u32,
+        /// The spawn generation the daemon gave this process (`RECKON_GENERATION`; 0 when
+        /// started by hand): the daemon takes a beat only from the process it spawned last, so
+        /// a beat from another process with a reused or forged pid keeps no hung service alive.
+        pub generation: u32,
         /// See [`heartbeat_state`].
         pub state: u8,
         /// Zero.
-        pub reserved: [u8; 3],
+        pub reserved: [u8; 7],
         /// Name of the service.
         pub service: ServiceNameText,
     }
     msg = "reckon_msgs/SampleHeader header
 uint32 pid
+uint32 generation
 uint8 state
-uint8[3] reserved
+uint8[7] reserved
 uint8[32] service
 ";
 }

@@ -1,7 +1,7 @@
 //! reckond supervising the real services on the simulator: restarts after SIGKILL and SIGSTOP,
 //! a crash loop that fails and escalates, the daemon's own death, and bad configurations.
 
-use reckon_ipc_types::{WheelSpeedCommand, registry};
+use reckon_ipc_types::{FixedText, Heartbeat, WheelSpeedCommand, heartbeat_state, registry};
 use reckon_kit::TopicSubscriber;
 use reckon_kit::topic::SubscriberOptions;
 use reckon_tests::{Harness, wait_until};
@@ -152,6 +152,61 @@ fn a_sigstopped_service_is_detected_by_its_heartbeat_and_restarted() {
             .is_some_and(|r| r["state"] == "running" && r["pid"].as_u64() != Some(u64::from(pid)))
     });
     assert!(restarted, "not restarted: {row:?}");
+    assert!(!pid_alive(pid), "the hung process was killed");
+}
+
+#[test]
+fn forged_heartbeats_with_a_hung_services_pid_do_not_keep_it_alive() {
+    let harness = Harness::new("daemon_forged_beats", Duration::from_secs(120));
+    let config = stack_config(&harness, "");
+    start_daemon(&harness, &config);
+    let before = wait_running(&harness, "serial-driver");
+    let pid = before["pid"].as_u64().unwrap() as u32;
+    // Another process beats for the service with its pid (and guesses of the generation) while
+    // the service itself hangs.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let forger = {
+        let stop = std::sync::Arc::clone(&stop);
+        let prefix = harness.prefix.clone();
+        std::thread::spawn(move || {
+            let node =
+                reckon_kit::IpcNode::new(&reckon_kit::Prefix::new(&prefix).unwrap(), "forger")
+                    .unwrap();
+            let mut beats =
+                reckon_kit::TopicPublisher::<Heartbeat>::new(&node, registry::HEARTBEAT).unwrap();
+            let mut guess = 0u32;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                for generation in [0, guess, u32::MAX] {
+                    let _ = beats.publish(
+                        Heartbeat {
+                            pid,
+                            generation,
+                            state: heartbeat_state::RUNNING,
+                            service: FixedText::new("serial-driver"),
+                            ..Heartbeat::default()
+                        },
+                        reckon_kit::monotonic_ns(),
+                    );
+                }
+                guess = guess.wrapping_add(1);
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        })
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    harness.signal(pid, nix::sys::signal::Signal::SIGSTOP);
+    let mut row = None;
+    let restarted = wait_until(Duration::from_secs(15), || {
+        row = harness.service_status("serial-driver");
+        row.as_ref()
+            .is_some_and(|r| r["state"] == "running" && r["pid"].as_u64() != Some(u64::from(pid)))
+    });
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let _ = forger.join();
+    assert!(
+        restarted,
+        "the forged beats kept the hung service alive: {row:?}"
+    );
     assert!(!pid_alive(pid), "the hung process was killed");
 }
 

@@ -7,6 +7,17 @@ use std::time::Duration;
 /// How often a service beats.
 pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
 
+/// The environment variable in which the daemon hands a service its spawn generation.
+pub const GENERATION_ENV: &str = "RECKON_GENERATION";
+
+/// This process's spawn generation (0 without one: started by hand, not by the daemon).
+pub fn spawn_generation() -> u32 {
+    std::env::var(GENERATION_ENV)
+        .ok()
+        .and_then(|text| text.parse().ok())
+        .unwrap_or(0)
+}
+
 /// Publishes this process's heartbeat on `reckon/heartbeat`.
 #[derive(Debug)]
 pub struct HeartbeatPublisher {
@@ -20,6 +31,7 @@ impl HeartbeatPublisher {
         let publisher = TopicPublisher::new(node, registry::HEARTBEAT)?;
         let template = Heartbeat {
             pid: std::process::id(),
+            generation: spawn_generation(),
             service: FixedText::new(service_name),
             ..Heartbeat::default()
         };
