@@ -5,6 +5,8 @@
 
 pub mod command;
 pub mod constants;
+#[cfg(feature = "hostile")]
+pub mod hostile;
 pub mod layout;
 pub mod registry;
 pub mod samples;

@@ -52,6 +52,18 @@ fn wait_running(harness: &Harness, service: &str) -> serde_json::Value {
     row.unwrap()
 }
 
+/// Waits up to 15 s for `service` to run again under another pid than `pid`; whether it did,
+/// and its last status row.
+fn wait_replaced(harness: &Harness, service: &str, pid: u32) -> (bool, Option<serde_json::Value>) {
+    let mut row = None;
+    let replaced = wait_until(Duration::from_secs(15), || {
+        row = harness.service_status(service);
+        row.as_ref()
+            .is_some_and(|r| r["state"] == "running" && r["pid"].as_u64() != Some(u64::from(pid)))
+    });
+    (replaced, row)
+}
+
 fn pid_alive(pid: u32) -> bool {
     nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), None).is_ok()
         && !std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| s.contains(") Z "))
@@ -145,12 +157,7 @@ fn a_sigstopped_service_is_detected_by_its_heartbeat_and_restarted() {
     let before = wait_running(&harness, "serial-driver");
     let pid = before["pid"].as_u64().unwrap() as u32;
     harness.signal(pid, nix::sys::signal::Signal::SIGSTOP);
-    let mut row = None;
-    let restarted = wait_until(Duration::from_secs(15), || {
-        row = harness.service_status("serial-driver");
-        row.as_ref()
-            .is_some_and(|r| r["state"] == "running" && r["pid"].as_u64() != Some(u64::from(pid)))
-    });
+    let (restarted, row) = wait_replaced(&harness, "serial-driver", pid);
     assert!(restarted, "not restarted: {row:?}");
     assert!(!pid_alive(pid), "the hung process was killed");
 }
@@ -195,12 +202,7 @@ fn forged_heartbeats_with_a_hung_services_pid_do_not_keep_it_alive() {
     };
     std::thread::sleep(Duration::from_millis(300));
     harness.signal(pid, nix::sys::signal::Signal::SIGSTOP);
-    let mut row = None;
-    let restarted = wait_until(Duration::from_secs(15), || {
-        row = harness.service_status("serial-driver");
-        row.as_ref()
-            .is_some_and(|r| r["state"] == "running" && r["pid"].as_u64() != Some(u64::from(pid)))
-    });
+    let (restarted, row) = wait_replaced(&harness, "serial-driver", pid);
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let _ = forger.join();
     assert!(

@@ -231,24 +231,14 @@ mod tests {
         //! it returns is finite.
         use super::*;
         use proptest::prelude::*;
-
-        fn any_f64() -> impl Strategy<Value = f64> {
-            prop_oneof![
-                any::<f64>(),
-                Just(f64::NAN),
-                Just(f64::INFINITY),
-                Just(1e308),
-                Just(0.0),
-                -0.6f64..0.6,
-            ]
-        }
+        use reckon_ipc_types::hostile::f64_around;
 
         proptest! {
             #![proptest_config(ProptestConfig::with_cases(100_000))]
 
             #[test]
             fn the_fit_never_panics_and_returns_finite_numbers(
-                points in proptest::collection::vec((any_f64(), any_f64()), 0..24),
+                points in proptest::collection::vec((f64_around(-0.6, 0.6), f64_around(-0.6, 0.6)), 0..24),
             ) {
                 let points: Vec<[f64; 2]> = points.into_iter().map(|(x, y)| [x, y]).collect();
                 if let Ok(fit) = fit_calibration(&points) {

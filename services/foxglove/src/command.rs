@@ -314,8 +314,8 @@ mod tests {
         #[test]
         fn arbitrary_values_are_refused_or_safe(
             mode in any::<u8>(),
-            yaw in any::<f64>(),
-            speed in any::<f64>(),
+            yaw in reckon_ipc_types::hostile::f64_around(-10.0, 10.0),
+            speed in reckon_ipc_types::hostile::f64_around(-600.0, 600.0),
             deadline in any::<u64>(),
             now in 0u64..u64::MAX / 2,
         ) {

@@ -161,18 +161,7 @@ mod tests {
         use super::*;
         use proptest::prelude::*;
         use reckon_ipc_types::constants::MAX_WHEEL_SPEED_MM_S;
-
-        fn any_f64() -> impl Strategy<Value = f64> {
-            prop_oneof![
-                any::<f64>(),
-                Just(f64::NAN),
-                Just(f64::INFINITY),
-                Just(f64::NEG_INFINITY),
-                Just(1e308),
-                Just(-1e308),
-                -4.0f64..4.0,
-            ]
-        }
+        use reckon_ipc_types::hostile::f64_around;
 
         proptest! {
             #![proptest_config(ProptestConfig::with_cases(100_000))]
@@ -180,10 +169,10 @@ mod tests {
             #[test]
             fn the_controller_never_panics_and_commands_within_limits(
                 mode in 0u8..6,
-                yaw in any_f64(),
-                speed in any_f64(),
+                yaw in f64_around(-4.0, 4.0),
+                speed in f64_around(-4.0, 4.0),
                 deadline in prop_oneof![Just(0u64), any::<u64>()],
-                poses in proptest::collection::vec((any_f64(), any_f64(), any::<u64>(), 0u8..3), 1..5),
+                poses in proptest::collection::vec((f64_around(-4.0, 4.0), f64_around(-4.0, 4.0), any::<u64>(), 0u8..3), 1..5),
             ) {
                 let mut controller = Controller::default();
                 controller.on_setpoint(&HeadingSetpoint {

@@ -159,26 +159,14 @@ mod tests {
     mod properties {
         use super::*;
         use proptest::prelude::*;
-
-        fn any_f64() -> impl Strategy<Value = f64> {
-            prop_oneof![
-                any::<f64>(),
-                Just(f64::NAN),
-                Just(f64::INFINITY),
-                Just(f64::NEG_INFINITY),
-                Just(1e308),
-                Just(-1e308),
-                Just(f64::MIN_POSITIVE / 2.0),
-                -10.0f64..10.0,
-            ]
-        }
+        use reckon_ipc_types::hostile::f64_around;
 
         proptest! {
             #![proptest_config(ProptestConfig::with_cases(100_000))]
 
             #[test]
             fn the_pid_never_panics_and_stays_within_its_limits(
-                steps in proptest::collection::vec((any_f64(), any_f64(), any_f64()), 1..4),
+                steps in proptest::collection::vec((f64_around(-10.0, 10.0), f64_around(-10.0, 10.0), f64_around(-10.0, 10.0)), 1..4),
             ) {
                 let gains = PidGains::default();
                 let mut pid = HeadingPid::default();
@@ -191,7 +179,7 @@ mod tests {
             }
 
             #[test]
-            fn wheel_speeds_are_within_the_wheels_limits(speed in any_f64(), rate in any_f64()) {
+            fn wheel_speeds_are_within_the_wheels_limits(speed in f64_around(-10.0, 10.0), rate in f64_around(-10.0, 10.0)) {
                 let (left, right) = wheel_speeds(speed, rate);
                 prop_assert!(left.abs() <= MAX_WHEEL_SPEED_MM_S && right.abs() <= MAX_WHEEL_SPEED_MM_S);
                 if !(speed.is_finite() && rate.is_finite()) {

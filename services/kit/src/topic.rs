@@ -425,11 +425,10 @@ impl<T: Sample> TopicSubscriber<T> {
         self.reader.drain_with_origin(on_sample)
     }
 
-    /// The newest queued sample, dropping older ones.
+    /// The newest queued sample, dropping older ones (and the pending wake-ups).
     pub fn latest(&self) -> anyhow::Result<Option<T>> {
-        let mut newest = None;
-        self.drain(|sample| newest = Some(*sample))?;
-        Ok(newest)
+        let _ = self.listener.try_wait(|_| {});
+        self.reader.latest()
     }
 }
 

@@ -591,26 +591,7 @@ mod tests {
         //! estimator publishes is finite.
         use super::*;
         use proptest::prelude::*;
-
-        fn any_f64() -> impl Strategy<Value = f64> {
-            prop_oneof![
-                any::<f64>(),
-                Just(f64::NAN),
-                Just(f64::INFINITY),
-                Just(f64::NEG_INFINITY),
-                Just(1e308),
-                -4.0f64..4.0,
-            ]
-        }
-
-        fn any_f32() -> impl Strategy<Value = f32> {
-            prop_oneof![
-                any::<f32>(),
-                Just(f32::NAN),
-                Just(f32::INFINITY),
-                0.0f32..2.0
-            ]
-        }
+        use reckon_ipc_types::hostile::{f32_around, f64_around};
 
         fn finite(pose: &Pose) -> bool {
             [
@@ -634,7 +615,7 @@ mod tests {
                     (any::<u16>(), any::<u16>(), any::<i16>(), any::<i16>(), 0u64..10_000_000_000, any::<u8>(), 0u8..4),
                     1..6,
                 ),
-                compass in proptest::collection::vec((any_f64(), any_f32(), any_f32(), any::<u8>(), any::<u64>()), 0..4),
+                compass in proptest::collection::vec((f64_around(-4.0, 4.0), f32_around(0.0, 2.0), f32_around(0.0, 2.0), any::<u8>(), any::<u64>()), 0..4),
             ) {
                 let mut estimator = Estimator::default();
                 let mut t = 0u64;
