@@ -20,6 +20,7 @@ use reckon_foxglove::views::{Emit, View, ViewOptions, Views};
 use reckon_ipc_types::command::SetpointRefusal;
 use reckon_ipc_types::registry::TopicVisitor;
 use reckon_ipc_types::{HeadingSetpoint, Sample, TOPICS, Topic, heartbeat_state, log_level};
+use reckon_kit::rate::RateLimit;
 use reckon_kit::topic::{SubscriberOptions, TopicReader};
 use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, Prefix, TopicPublisher};
 use std::path::PathBuf;
@@ -50,6 +51,8 @@ struct Args {
 
 /// How often the queues are drained and the views updated.
 const DRAIN_PERIOD: Duration = Duration::from_millis(25);
+/// Refusals written to the log (and the log view) per second at most, bursts of as many.
+const LOGGED_REFUSALS_PER_S: f64 = 5.0;
 /// Setpoints waiting for the command thread, at most.
 const COMMAND_QUEUE: usize = 64;
 
@@ -191,6 +194,7 @@ struct Listener {
     setpoints: SyncSender<HeadingSetpoint>,
     /// Lines for the log view, from the callbacks to the main loop.
     notes: Mutex<Vec<String>>,
+    log_limit: Mutex<RateLimit>,
     scene_subscribed: AtomicBool,
 }
 
@@ -198,6 +202,15 @@ impl Listener {
     fn refuse(&self, client: &Client, topic: &str, reason: SetpointRefusal, totals: String) {
         let message = format!("setpoint on {topic} refused: {reason} (refused so far: {totals})");
         client.send_status(Status::error(message.clone()));
+        // The service's own log and the log view: a few a second at most, so a flooding
+        // client cannot flood them (the counts in each line say what was left out).
+        let logged = self
+            .log_limit
+            .lock()
+            .is_ok_and(|mut limit| limit.admit(reckon_kit::monotonic_ns()));
+        if !logged {
+            return;
+        }
         tracing::warn!("client {:?}: {message}", client.id());
         if let Ok(mut notes) = self.notes.lock()
             && notes.len() < 64
@@ -294,6 +307,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
         )),
         setpoints,
         notes: Mutex::new(Vec::new()),
+        log_limit: Mutex::new(RateLimit::new(LOGGED_REFUSALS_PER_S)),
         scene_subscribed: AtomicBool::new(false),
     });
     if settings.config.allow_commands {
