@@ -151,6 +151,9 @@ pub struct DaemonConfig {
     pub bridge: Option<toml::Table>,
     /// Settings of the Foxglove live view (`--config {config}`).
     pub foxglove: Option<toml::Table>,
+    /// Settings of the estimator (`--config {config}`); `reckon calibrate odometry` writes
+    /// `[odometry.calibration]`.
+    pub odometry: Option<toml::Table>,
 }
 
 fn default_log_dir() -> PathBuf {

@@ -16,6 +16,10 @@ pub const BODY_DIAMETER_MM: f64 = 340.0;
 pub const BODY_HEIGHT_MM: f64 = 92.0;
 /// Largest wheel speed the Drive Direct command accepts [mm/s] (OI spec).
 pub const MAX_WHEEL_SPEED_MM_S: i16 = 500;
+/// Time constant of the wheels' response to a speed command [s]: the simulator's motors lag
+/// by it, and the estimator uses it to know which way a wheel still turns after its command
+/// went to zero or changed sign (the encoders count in the commanded direction).
+pub const MOTOR_TIME_CONSTANT_S: f64 = 0.05;
 /// The wheel speed controller's resolution [mm/s] (OI spec: "steps of about 28.5 mm/s").
 pub const WHEEL_SPEED_STEP_MM_S: f64 = 28.5;
 /// Period of the Create 2 sensor stream [ns] (OI spec: "updates these values every 15 ms").
@@ -32,6 +36,13 @@ pub const COUNTS_PER_MM: f64 = COUNTS_PER_WHEEL_REV / (core::f64::consts::PI * W
 /// Counts of (ΔR − ΔL) per radian of robot rotation: d·b = 528.6 counts/rad.
 /// (The paper's Eq. 2 gives 9.226 "counts/rad", which is counts per degree.)
 pub const DIFF_COUNTS_PER_RAD: f64 = COUNTS_PER_MM * WHEEL_BASE_MM;
+
+/// Range a wheel-diameter ratio calibration (E_d = D_R / D_L, UMBmark) may take: a Create 2
+/// whose wheels differ by more than 5 % needs a mechanic, not a calibration.
+pub const DIAMETER_RATIO_RANGE: (f64, f64) = (0.95, 1.05);
+/// Range an effective-wheelbase scale (E_b = b_actual / b_nominal, UMBmark) may take: real
+/// Create 2s read a 360° spin as about 420° (create_robot issue 84), a scale near 1.17.
+pub const WHEELBASE_SCALE_RANGE: (f64, f64) = (0.8, 1.25);
 
 /// The seed paper's Table I test runs: (commanded speed [mm/s], time [s]).
 pub const TABLE_1_RUNS: [(f64, f64); 7] = [

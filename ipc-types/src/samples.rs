@@ -336,6 +336,15 @@ wire_struct! {
         pub compass_innovation_rad: f64,
         /// Normalised innovation squared of the last compass update.
         pub compass_nis: f64,
+        /// The wheel-diameter ratio E_d = D_R / D_L this estimate drives with (the fused pose: the
+        /// EKF's online estimate; dead reckoning: the configured calibration).
+        pub diameter_ratio: f64,
+        /// Its variance (0 for dead reckoning: fixed).
+        pub diameter_ratio_variance: f64,
+        /// The effective-wheelbase scale E_b = b_actual / b_nominal this estimate drives with.
+        pub wheelbase_scale: f64,
+        /// Its variance (0 for dead reckoning: fixed).
+        pub wheelbase_scale_variance: f64,
         /// Encoder readings rejected, all reasons.
         pub glitches_rejected: u32,
         /// Of those, beyond the physical bound.
@@ -369,6 +378,10 @@ float64[9] covariance
 float64 odometer_m
 float64 compass_innovation_rad
 float64 compass_nis
+float64 diameter_ratio
+float64 diameter_ratio_variance
+float64 wheelbase_scale
+float64 wheelbase_scale_variance
 uint32 glitches_rejected
 uint32 bound_rejections
 uint32 command_rejections

@@ -10,10 +10,12 @@
 //! - [`pid`]: the heading controller's gains and limits;
 //! - [`serial`]: the serial driver's port, mode and timings;
 //! - [`bridge`]: the Zenoh bridge's routes and rates;
-//! - [`foxglove`]: the Foxglove live view's address, rates and command policy.
+//! - [`foxglove`]: the Foxglove live view's address, rates and command policy;
+//! - [`odometry`]: the estimator's calibration (UMBmark) and online estimation.
 
 pub mod bridge;
 pub mod foxglove;
+pub mod odometry;
 pub mod pid;
 pub mod serial;
 
@@ -26,6 +28,7 @@ pub fn check_tables(path: &Path, text: &str) -> Result<(), ConfigError> {
     serial::parse(path, text)?;
     bridge::parse(path, text)?;
     foxglove::parse(path, text)?;
+    odometry::parse(path, text)?;
     Ok(())
 }
 

@@ -1,10 +1,11 @@
 //! The estimator: wheel gates → dead reckoning and EKF prediction; compass → EKF update.
 //! Fed samples only (their own times), so the same inputs give bit-identical outputs.
 
-use crate::ekf::{CompassOutcome, Ekf, EkfParams};
+use crate::ekf::{
+    CompassOutcome, Covariance, DIAMETER_RATIO, Ekf, EkfParams, STATES, State, WHEELBASE_SCALE,
+};
 use crate::glitch::{GlitchParams, Verdict, WheelGate};
-use crate::kinematics::{DeadReckoning, wrap_angle};
-use nalgebra::{Matrix3, Vector3};
+use crate::kinematics::{Calibration, DeadReckoning, wrap_angle};
 use reckon_ipc_types::constants::MM_PER_COUNT;
 use reckon_ipc_types::{
     Compass, Create2Sensors, Pose, estimator_kind, link_state, rejection_reason,
@@ -31,6 +32,25 @@ pub struct Counters {
     pub last_rejection_reason: u8,
 }
 
+/// The calibration the estimator starts from (`[odometry.calibration]`) and how sure it is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationPrior {
+    /// E_d and E_b.
+    pub calibration: Calibration,
+    /// Standard deviations of E_d and E_b: where the online estimation starts.
+    pub sigma: [f64; 2],
+}
+
+impl Default for CalibrationPrior {
+    /// Nominal, uncalibrated: E_d within ±1 %, E_b within ±5 % (1σ).
+    fn default() -> Self {
+        Self {
+            calibration: Calibration::NOMINAL,
+            sigma: [0.01, 0.05],
+        }
+    }
+}
+
 /// Both estimates after one sensor sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Estimates {
@@ -49,6 +69,8 @@ pub struct Estimator {
     pub ekf_params: EkfParams,
     /// Left and right wheel gates; `None` before the first sample.
     pub gates: Option<[WheelGate; 2]>,
+    /// The configured calibration: dead reckoning applies it, the EKF starts from it.
+    pub prior: CalibrationPrior,
     /// Dead reckoning.
     pub dead_reckoning: DeadReckoning,
     /// The EKF.
@@ -63,6 +85,10 @@ pub struct Estimator {
     pub last_innovation: (f64, f64),
     /// Speeds of the last step (forward [m/s], yaw rate [rad/s]).
     pub speeds: (f64, f64),
+    /// Each wheel's speed as the motors follow the commands (first order,
+    /// `MOTOR_TIME_CONSTANT_S`) [mm/s]: which way the wheel really turns while the encoder
+    /// counts in the commanded direction. Not checkpointed (it forgets within 0.2 s).
+    pub wheel_motion_mm_s: [f64; 2],
     /// True when restored from a checkpoint and no sample has been seen since: the first
     /// increment covers the downtime and is judged by the physical bound only.
     pub catching_up: bool,
@@ -75,21 +101,71 @@ impl Default for Estimator {
 }
 
 impl Estimator {
-    /// An estimator at the origin, facing +x.
+    /// An estimator at the origin, facing +x, with the nominal calibration.
     pub fn new(glitch: GlitchParams, ekf_params: EkfParams) -> Self {
+        Self::with_prior(glitch, ekf_params, CalibrationPrior::default())
+    }
+
+    /// An estimator at the origin, facing +x, starting from the calibration `prior`.
+    pub fn with_prior(
+        glitch: GlitchParams,
+        ekf_params: EkfParams,
+        prior: CalibrationPrior,
+    ) -> Self {
+        let prior = CalibrationPrior {
+            calibration: prior.calibration.bounded(),
+            sigma: prior
+                .sigma
+                .map(|s| if s.is_finite() { s.abs() } else { 0.0 }),
+        };
         Self {
             glitch,
             ekf_params,
             gates: None,
+            prior,
             dead_reckoning: DeadReckoning::default(),
-            ekf: Ekf::default(),
+            ekf: Ekf::new(&prior.calibration, prior.sigma),
             fused_odometer_m: 0.0,
             counters: Counters::default(),
             last_sensor_ns: 0,
             last_innovation: (0.0, 0.0),
             speeds: (0.0, 0.0),
+            wheel_motion_mm_s: [0.0; 2],
             catching_up: false,
         }
+    }
+
+    /// +1 where a wheel's counts mean what they say, −1 where the wheel still turns against
+    /// the direction the encoder counts in (the command went to zero, which counts up, or
+    /// changed sign, while the wheel was still turning the other way).
+    fn wheel_directions(&mut self, requested_mm_s: [f64; 2], dt_s: f64) -> [f64; 2] {
+        use reckon_ipc_types::constants::{MOTOR_TIME_CONSTANT_S, WHEEL_SPEED_STEP_MM_S};
+        // Slower than this the wheel is taken to be at rest (no correction).
+        const MOVING_MM_S: f64 = 0.5;
+        let mut directions = [1.0; 2];
+        for (index, direction) in directions.iter_mut().enumerate() {
+            // The Create's speed controller works in steps of ~28.5 mm/s: a smaller command is
+            // a zero, which counts up.
+            let requested = if requested_mm_s[index].is_finite() {
+                (requested_mm_s[index] / WHEEL_SPEED_STEP_MM_S).round() * WHEEL_SPEED_STEP_MM_S
+            } else {
+                0.0
+            };
+            let counted = if requested < 0.0 { -1.0 } else { 1.0 };
+            let alpha = if dt_s.is_finite() && dt_s > 0.0 {
+                1.0 - (-dt_s / MOTOR_TIME_CONSTANT_S).exp()
+            } else {
+                0.0
+            };
+            // The wheel's speed at the end of the step, as the motor followed the command.
+            let before = self.wheel_motion_mm_s[index];
+            let motion = before + (requested - before) * alpha;
+            self.wheel_motion_mm_s[index] = motion;
+            if motion.abs() > MOVING_MM_S && motion.signum() != counted {
+                *direction = -1.0;
+            }
+        }
+        directions
     }
 
     fn count_rejection(&mut self, reason: u8) {
@@ -136,6 +212,11 @@ impl Estimator {
             gate_open,
         );
         let mut travel = [0.0f64; 2];
+        let requested = [
+            f64::from(sample.requested_left_mm_s),
+            f64::from(sample.requested_right_mm_s),
+        ];
+        let directions = self.wheel_directions(requested, dt_s);
         for (index, verdict) in [left, right].into_iter().enumerate() {
             match verdict {
                 Verdict::Accepted(counts) => travel[index] = f64::from(counts) * MM_PER_COUNT,
@@ -146,11 +227,13 @@ impl Estimator {
                 }
                 Verdict::Rejected(reason) => self.count_rejection(reason),
             }
+            travel[index] *= directions[index];
         }
-        self.dead_reckoning.step(travel[0], travel[1]);
+        self.dead_reckoning
+            .step(&self.prior.calibration, travel[0], travel[1]);
+        let (ds, dtheta) = self.ekf.calibration().motion(travel[0], travel[1]);
         self.ekf
             .predict(&self.ekf_params, travel[0], travel[1], dt_s);
-        let (ds, dtheta) = crate::kinematics::wheel_motion(travel[0], travel[1]);
         self.fused_odometer_m += ds.abs() / 1000.0;
         if dt_s > 0.0 {
             self.speeds = (ds / 1000.0 / dt_s, dtheta / dt_s);
@@ -202,14 +285,27 @@ impl Estimator {
         outcome
     }
 
+    /// Takes a new configured calibration (after `reckon calibrate odometry` and a restart
+    /// from a checkpoint): when it differs from the one this estimator started from, dead
+    /// reckoning applies it from now on and the EKF's calibration states restart from it.
+    /// True when it changed.
+    pub fn reconfigure(&mut self, prior: CalibrationPrior) -> bool {
+        let fresh = Self::with_prior(self.glitch, self.ekf_params, prior).prior;
+        if fresh == self.prior {
+            return false;
+        }
+        self.prior = fresh;
+        self.ekf.reset_calibration(&fresh.calibration, fresh.sigma);
+        true
+    }
+
     fn pose(
         &self,
         kind: u8,
-        x: f64,
-        y: f64,
-        theta: f64,
+        (x, y, theta): (f64, f64, f64),
         odometer: f64,
-        covariance: &Matrix3<f64>,
+        covariance: &Covariance,
+        calibration: (Calibration, [f64; 2]),
     ) -> Pose {
         let c = &self.counters;
         let mut flat = [0.0; 9];
@@ -218,7 +314,12 @@ impl Estimator {
                 flat[row * 3 + col] = covariance[(row, col)];
             }
         }
+        let (calibration, variance) = calibration;
         Pose {
+            diameter_ratio: calibration.diameter_ratio,
+            diameter_ratio_variance: variance[0],
+            wheelbase_scale: calibration.wheelbase_scale,
+            wheelbase_scale_variance: variance[1],
             x_m: x,
             y_m: y,
             yaw_rad: wrap_angle(theta),
@@ -244,23 +345,29 @@ impl Estimator {
 
     fn estimates(&self) -> Estimates {
         let dr = &self.dead_reckoning;
-        // Dead reckoning carries no filter; its covariance is left at zero.
+        // Dead reckoning carries no filter; its covariance is left at zero, and its calibration
+        // is the configured one, fixed.
         let dead_reckoning = self.pose(
             estimator_kind::DEAD_RECKONING,
-            dr.x_m,
-            dr.y_m,
-            dr.theta_rad,
+            (dr.x_m, dr.y_m, dr.theta_rad),
             dr.odometer_m,
-            &Matrix3::zeros(),
+            &Covariance::zeros(),
+            (self.prior.calibration, [0.0; 2]),
         );
         let s = self.ekf.state;
+        let p = &self.ekf.covariance;
         let fused = self.pose(
             estimator_kind::FUSED,
-            s[0],
-            s[1],
-            s[2],
+            (s[0], s[1], s[2]),
             self.fused_odometer_m,
-            &self.ekf.covariance,
+            p,
+            (
+                self.ekf.calibration(),
+                [
+                    p[(DIAMETER_RATIO, DIAMETER_RATIO)],
+                    p[(WHEELBASE_SCALE, WHEELBASE_SCALE)],
+                ],
+            ),
         );
         Estimates {
             dead_reckoning,
@@ -271,8 +378,12 @@ impl Estimator {
 
 /// Size of a serialised checkpoint [bytes].
 pub const CHECKPOINT_BYTES: usize = 8 * CHECKPOINT_WORDS;
-const CHECKPOINT_WORDS: usize = 48;
-const CHECKPOINT_MAGIC: u64 = 0x5245_434b_4f44_4f31; // "RECKODO1"
+// Magic, two sequences, the gates (a flag and 3 words each), dead reckoning (4), the EKF's state
+// and covariance, the odometer, 4 counter pairs, the sensor time, the innovation (2), the speeds
+// (2), the prior (4) and the checksum.
+const CHECKPOINT_WORDS: usize =
+    3 + 1 + 6 + 4 + STATES + STATES * STATES + 1 + 4 + 1 + 2 + 2 + 4 + 1;
+const CHECKPOINT_MAGIC: u64 = 0x5245_434b_4f44_4f32; // "RECKODO2"
 
 /// Why a checkpoint could not be used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -289,7 +400,7 @@ impl std::fmt::Display for CheckpointError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Length(n) => write!(f, "{n} bytes, expected {CHECKPOINT_BYTES}"),
-            Self::Magic => write!(f, "not a reckon odometry checkpoint (version 1)"),
+            Self::Magic => write!(f, "not a reckon odometry checkpoint (version 2)"),
             Self::Checksum => write!(f, "checksum mismatch (damaged or torn)"),
         }
     }
@@ -359,6 +470,11 @@ impl Checkpoint {
         put(e.last_innovation.1.to_bits());
         put(e.speeds.0.to_bits());
         put(e.speeds.1.to_bits());
+        put(e.prior.calibration.diameter_ratio.to_bits());
+        put(e.prior.calibration.wheelbase_scale.to_bits());
+        put(e.prior.sigma[0].to_bits());
+        put(e.prior.sigma[1].to_bits());
+        debug_assert_eq!(i, CHECKPOINT_WORDS - 1);
         let sum = checksum(&words[..CHECKPOINT_WORDS - 1]);
         words[CHECKPOINT_WORDS - 1] = sum;
         for (chunk, word) in out.chunks_exact_mut(8).zip(words) {
@@ -410,11 +526,11 @@ impl Checkpoint {
             theta_rad: f64::from_bits(take()),
             odometer_m: f64::from_bits(take()),
         };
-        let mut state = Vector3::zeros();
+        let mut state = State::zeros();
         for value in state.iter_mut() {
             *value = f64::from_bits(take());
         }
-        let mut covariance = Matrix3::zeros();
+        let mut covariance = Covariance::zeros();
         for value in covariance.iter_mut() {
             *value = f64::from_bits(take());
         }
@@ -422,6 +538,9 @@ impl Checkpoint {
             state,
             covariance,
             gated_since_ns: None,
+            learn_after_ns: 0,
+            outliers_in_row: 0,
+            holding_off: false,
         };
         estimator.fused_odometer_m = f64::from_bits(take());
         let pairs: [u64; 4] = [take(), take(), take(), take()];
@@ -438,6 +557,13 @@ impl Checkpoint {
         estimator.last_sensor_ns = take();
         estimator.last_innovation = (f64::from_bits(take()), f64::from_bits(take()));
         estimator.speeds = (f64::from_bits(take()), f64::from_bits(take()));
+        estimator.prior = CalibrationPrior {
+            calibration: Calibration {
+                diameter_ratio: f64::from_bits(take()),
+                wheelbase_scale: f64::from_bits(take()),
+            },
+            sigma: [f64::from_bits(take()), f64::from_bits(take())],
+        };
         estimator.catching_up = has_gates;
         Ok(Self {
             estimator,

@@ -2,7 +2,8 @@
 //!
 //! The estimator's pure core: [`glitch`] (encoder gates), [`kinematics`] (corrected dead
 //! reckoning), [`ekf`] (compass fusion), [`estimator`] (the three together, checkpoints),
-//! [`replay`] (recorded inputs through the estimator, compared bit for bit).
+//! [`replay`] (recorded inputs through the estimator, compared bit for bit), [`umbmark`] (the
+//! calibration of the systematic errors from UMBmark squares).
 //! `main.rs` wires it to iceoryx2.
 
 pub mod ekf;
@@ -10,3 +11,4 @@ pub mod estimator;
 pub mod glitch;
 pub mod kinematics;
 pub mod replay;
+pub mod umbmark;

@@ -9,19 +9,29 @@ use reckon_ipc_types::{Compass, Create2Sensors, Pose, heartbeat_state, registry}
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
 use reckon_odometry::ekf::EkfParams;
-use reckon_odometry::estimator::{CHECKPOINT_BYTES, Checkpoint, Estimator};
+use reckon_odometry::estimator::{CHECKPOINT_BYTES, CalibrationPrior, Checkpoint, Estimator};
 use reckon_odometry::glitch::GlitchParams;
+use reckon_odometry::kinematics::Calibration;
 use std::os::unix::fs::FileExt;
 use std::path::PathBuf;
 
 /// Odometry estimator: corrected dead reckoning, glitch rejection, EKF with the compass.
 ///
-/// Example: reckon-odometry --checkpoint /var/lib/reckon/odometry.checkpoint
+/// The calibration of the systematic errors (wheel-diameter ratio, effective wheelbase) comes
+/// from `[odometry.calibration]` of the configuration file, written by
+/// `reckon calibrate odometry`; dead reckoning applies it, the EKF starts from it and, unless
+/// `[odometry] online_calibration = false`, refines it with the compass.
+///
+/// Example: reckon-odometry --config /etc/reckon/robot.toml --checkpoint /var/lib/reckon/odometry.checkpoint
 #[derive(Debug, Parser)]
 #[command(name = "reckon-odometry", version)]
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
+    /// The configuration file whose `[odometry]` table to read (the daemon's `{config}`);
+    /// without it, the nominal calibration with online estimation.
+    #[arg(long)]
+    config: Option<PathBuf>,
     /// Where the state is checkpointed after every step (default /tmp/reckon-<prefix>/odometry.checkpoint).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
@@ -38,9 +48,9 @@ fn main() {
     reckon_kit::service::main(|args: Args| run(&args));
 }
 
-fn restore(path: &PathBuf, fresh: bool) -> Checkpoint {
+fn restore(path: &PathBuf, fresh: bool, params: EkfParams, prior: CalibrationPrior) -> Checkpoint {
     let origin = Checkpoint {
-        estimator: Estimator::default(),
+        estimator: Estimator::with_prior(GlitchParams::default(), params, prior),
         next_dead_reckoning_sequence: 1,
         next_fused_sequence: 1,
     };
@@ -49,28 +59,34 @@ fn restore(path: &PathBuf, fresh: bool) -> Checkpoint {
         return origin;
     }
     match std::fs::read(path) {
-        Ok(bytes) => {
-            match Checkpoint::read(&bytes, GlitchParams::default(), EkfParams::default()) {
-                Ok(checkpoint) => {
-                    let dr = &checkpoint.estimator.dead_reckoning;
+        Ok(bytes) => match Checkpoint::read(&bytes, GlitchParams::default(), params) {
+            Ok(mut checkpoint) => {
+                if checkpoint.estimator.reconfigure(prior) {
+                    let c = prior.calibration;
                     tracing::info!(
-                        x_m = dr.x_m,
-                        y_m = dr.y_m,
-                        odometer_m = dr.odometer_m,
-                        "resuming from checkpoint {}",
-                        path.display()
+                        diameter_ratio = c.diameter_ratio,
+                        wheelbase_scale = c.wheelbase_scale,
+                        "the configured calibration changed since the checkpoint: applying it"
                     );
-                    checkpoint
                 }
-                Err(error) => {
-                    tracing::warn!(
-                        "checkpoint {} unusable ({error}): starting at the origin",
-                        path.display()
-                    );
-                    origin
-                }
+                let dr = &checkpoint.estimator.dead_reckoning;
+                tracing::info!(
+                    x_m = dr.x_m,
+                    y_m = dr.y_m,
+                    odometer_m = dr.odometer_m,
+                    "resuming from checkpoint {}",
+                    path.display()
+                );
+                checkpoint
             }
-        }
+            Err(error) => {
+                tracing::warn!(
+                    "checkpoint {} unusable ({error}): starting at the origin",
+                    path.display()
+                );
+                origin
+            }
+        },
         Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
             tracing::info!(
                 "no checkpoint at {}: starting at the origin",
@@ -100,10 +116,40 @@ fn run(args: &Args) -> anyhow::Result<()> {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("creating {}", parent.display()))?;
     }
+    let config = reckon_config::odometry::load(args.config.as_deref())?;
+    let params = EkfParams {
+        wheel_noise_fraction: config.wheel_noise_fraction,
+        ..EkfParams::default()
+    };
+    let params = if config.online_calibration {
+        params
+    } else {
+        params.frozen()
+    };
+    let table = config.calibration;
+    let prior = CalibrationPrior {
+        calibration: Calibration {
+            diameter_ratio: table.diameter_ratio,
+            wheelbase_scale: table.wheelbase_scale,
+        },
+        sigma: if config.online_calibration {
+            [table.diameter_ratio_sigma, table.wheelbase_scale_sigma]
+        } else {
+            [0.0; 2]
+        },
+    };
+    tracing::info!(
+        diameter_ratio = table.diameter_ratio,
+        wheelbase_scale = table.wheelbase_scale,
+        online = config.online_calibration,
+        "odometry calibration"
+    );
     let first_start = std::env::var("RECKON_RESTART").is_ok_and(|n| n == "0");
     let checkpoint = restore(
         &path,
         args.fresh || (args.fresh_on_first_start && first_start),
+        params,
+        prior,
     );
     let mut estimator = checkpoint.estimator;
     let file = std::fs::OpenOptions::new()
