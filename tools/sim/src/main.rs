@@ -14,6 +14,7 @@ use reckon_ipc_types::{
     DaemonEvent, FixedText, SimFault, SimTruth, event_kind, heartbeat_state, log_level, registry,
     sim_fault_kind,
 };
+use reckon_kit::cli::f64_in;
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
 use reckon_sim::compass::{DeviceKind, MagneticParams, Magnetometer, RobotState};
@@ -46,11 +47,22 @@ struct Args {
     #[arg(long, default_value_t = 0.05)]
     motor_lag_s: f64,
     /// Effective left wheel diameter / nominal (e.g. 1.004 drifts right).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = f64_in(0.8, 1.2))]
     left_diameter_scale: f64,
     /// Effective right wheel diameter / nominal.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = f64_in(0.8, 1.2))]
     right_diameter_scale: f64,
+    /// Effective wheelbase / nominal: 1.03 turns 3 % less than the encoders say (a measured
+    /// 360° spin is 350° in truth), as real Create 2s do.
+    #[arg(long, default_value_t = 1.0, value_parser = f64_in(0.8, 1.25))]
+    wheelbase_scale: f64,
+    /// Carpet-like drift: the floor pushes the robot this fraction of the distance driven
+    /// along --carpet-grain-deg, unseen by the encoders (0.001 = 1 mm per metre).
+    #[arg(long, default_value_t = 0.0, value_parser = f64_in(0.0, 0.05))]
+    carpet_drift: f64,
+    /// Direction of the carpet's push in the world frame [deg] (ENU, 0 = the start heading).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = f64_in(-360.0, 360.0))]
+    carpet_grain_deg: f64,
     /// Relative noise of wheel speed over the ground, per 15 ms step.
     #[arg(long, default_value_t = 0.0)]
     speed_noise: f64,
@@ -186,6 +198,9 @@ fn run(args: &Args) -> anyhow::Result<()> {
         motor_lag_s: args.motor_lag_s,
         left_diameter_scale: args.left_diameter_scale,
         right_diameter_scale: args.right_diameter_scale,
+        wheelbase_scale: args.wheelbase_scale,
+        carpet_drift: args.carpet_drift,
+        carpet_grain_rad: args.carpet_grain_deg.to_radians(),
         speed_noise: args.speed_noise,
         slip: args.slip,
         glitch_rate: args.glitch_rate,

@@ -19,6 +19,15 @@ pub struct WorldParams {
     pub left_diameter_scale: f64,
     /// Effective right wheel diameter / nominal.
     pub right_diameter_scale: f64,
+    /// Effective wheelbase / nominal: the wheels' contact points are this much farther apart
+    /// than the data sheet's 235 mm (tyre width, a soft floor), so the robot turns this much
+    /// slower than its encoders say (e.g. 1.03: a measured 360° spin is 350° in truth).
+    pub wheelbase_scale: f64,
+    /// Carpet-like drift: the floor pushes the robot this fraction of the distance it drives
+    /// along `carpet_grain_rad`, unseen by the encoders (e.g. 0.001 = 1 mm per metre).
+    pub carpet_drift: f64,
+    /// Direction the carpet pushes, in the world frame [rad].
+    pub carpet_grain_rad: f64,
     /// Relative standard deviation of wheel speed over the ground, per step.
     pub speed_noise: f64,
     /// Mean fraction of wheel rotation lost to slip on rough ground.
@@ -38,9 +47,12 @@ impl Default for WorldParams {
         Self {
             seed: 1,
             quantise_speed: true,
-            motor_lag_s: 0.05,
+            motor_lag_s: reckon_ipc_types::constants::MOTOR_TIME_CONSTANT_S,
             left_diameter_scale: 1.0,
             right_diameter_scale: 1.0,
+            wheelbase_scale: 1.0,
+            carpet_drift: 0.0,
+            carpet_grain_rad: 0.0,
             speed_noise: 0.0,
             slip: 0.0,
             glitch_rate: 0.0,
@@ -173,7 +185,7 @@ impl World {
             wheel.counts += direction * rotation_counts;
         }
         let ds_mm = 0.5 * (ground[0] + ground[1]) * dt_s;
-        let dyaw = (ground[1] - ground[0]) * dt_s / WHEEL_BASE_MM;
+        let dyaw = (ground[1] - ground[0]) * dt_s / (WHEEL_BASE_MM * self.params.wheelbase_scale);
         // Exact arc integration.
         let (dx, dy) = if dyaw.abs() < 1e-9 {
             (ds_mm * self.yaw_rad.cos(), ds_mm * self.yaw_rad.sin())
@@ -184,8 +196,10 @@ impl World {
                 -radius * ((self.yaw_rad + dyaw).cos() - self.yaw_rad.cos()),
             )
         };
-        self.x_m += dx / 1000.0;
-        self.y_m += dy / 1000.0;
+        let drift_mm = self.params.carpet_drift * ds_mm.abs();
+        let (grain_sin, grain_cos) = self.params.carpet_grain_rad.sin_cos();
+        self.x_m += (dx + drift_mm * grain_cos) / 1000.0;
+        self.y_m += (dy + drift_mm * grain_sin) / 1000.0;
         self.yaw_rad += dyaw;
         self.odometer_mm += ds_mm.abs();
         self.time_ns += (dt_s * 1e9).round() as u64;
