@@ -2,7 +2,9 @@
 //!
 //! [`pid`]: the heading PID (pure: `step(setpoint, measurement, dt) -> yaw rate`) and the
 //! conversion of (speed, yaw rate) to wheel speeds; [`mission`]: what the controller does with
-//! a setpoint (hold, turn in place, stop) and when it stops by itself.
+//! a setpoint (hold, turn in place, stop) and when it stops by itself; [`square`]: the
+//! UMBmark square as setpoints, for `reckon calibrate odometry` and the benchmarks.
 
 pub mod mission;
 pub mod pid;
+pub mod square;

@@ -1,7 +1,7 @@
 //! What the controller does with a setpoint, fed poses, setpoints and times.
 
 use crate::pid::{HeadingPid, PidGains, wheel_speeds, wrap_angle};
-use reckon_ipc_types::constants::MAX_WHEEL_SPEED_MM_S;
+use reckon_ipc_types::constants::{MAX_WHEEL_SPEED_MM_S, WHEEL_SPEED_STEP_MM_S};
 use reckon_ipc_types::{HeadingSetpoint, Pose, setpoint_mode};
 
 /// Why the controller commands a stop.
@@ -90,7 +90,17 @@ impl Controller {
                 let yaw_rate = self
                     .pid
                     .step(&self.gains, setpoint.yaw_rad, pose.yaw_rad, dt_s);
-                Ok(wheel_speeds(0.0, yaw_rate))
+                let (left, right) = wheel_speeds(0.0, yaw_rate);
+                // The Create's speed controller rounds to ~28.5 mm/s steps: a turn that is still
+                // outside its tolerance but asks for less than half a step would stand still in
+                // that dead band until the integral grew. Ask for one step instead.
+                let half_step = (0.5 * WHEEL_SPEED_STEP_MM_S) as i16;
+                if error.abs() >= TURN_TOLERANCE_RAD && right.abs() <= half_step {
+                    let step = WHEEL_SPEED_STEP_MM_S.ceil() as i16;
+                    let step = if error > 0.0 { step } else { -step };
+                    return Ok((-step, step));
+                }
+                Ok((left, right))
             }
             setpoint_mode::SPIN => {
                 self.pid.reset();
@@ -153,6 +163,29 @@ mod tests {
             Ok((500, -500)),
             "clamped to the Create's limit"
         );
+    }
+
+    #[test]
+    fn a_turn_just_outside_its_tolerance_asks_for_one_speed_step_not_a_dead_band_zero() {
+        let mut controller = Controller::default();
+        controller.on_setpoint(&HeadingSetpoint {
+            mode: setpoint_mode::TURN_IN_PLACE,
+            yaw_rad: 0.8f64.to_radians(),
+            ..HeadingSetpoint::default()
+        });
+        // 0.8° short: the PID alone asks for a few mm/s, which the Create rounds to zero.
+        assert_eq!(
+            controller.on_pose(&pose(15_000_000), 15_000_000),
+            Ok((-29, 29))
+        );
+        let mut past = pose(30_000_000);
+        past.yaw_rad = 1.6f64.to_radians();
+        assert_eq!(controller.on_pose(&past, 30_000_000), Ok((29, -29)));
+        // Inside the tolerance: no push.
+        let mut close = pose(45_000_000);
+        close.yaw_rad = 0.6f64.to_radians();
+        let (left, right) = controller.on_pose(&close, 45_000_000).unwrap();
+        assert!(left.abs() < 29 && right.abs() < 29, "{left} {right}");
     }
 
     mod properties {
