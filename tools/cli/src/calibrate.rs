@@ -23,6 +23,15 @@ pub enum CalibrateCommand {
     ///
     /// Example: reckon calibrate compass --config config/sim.toml --turns 2
     Compass(CompassArgs),
+    /// UMBmark calibration of the odometry's systematic errors (wheel-diameter ratio,
+    /// effective wheelbase): drives squares clockwise and counter-clockwise.
+    ///
+    /// In simulation the simulator's truth measures each run; on a robot, mark the start on
+    /// the floor and type in where the robot stopped (--reference manual). Writes
+    /// `[odometry.calibration]` and restarts the estimator.
+    ///
+    /// Example: reckon calibrate odometry --config config/sim.toml --square 2 --runs 3
+    Odometry(crate::calibrate_odometry::OdometryArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -45,7 +54,12 @@ pub struct CompassArgs {
 }
 
 pub fn calibrate(prefix: &Prefix, command: &CalibrateCommand) -> anyhow::Result<()> {
-    let CalibrateCommand::Compass(args) = command;
+    let args = match command {
+        CalibrateCommand::Compass(args) => args,
+        CalibrateCommand::Odometry(args) => {
+            return crate::calibrate_odometry::calibrate(prefix, args);
+        }
+    };
     if !(args.turns >= 1.0 && args.turns <= 10.0) {
         bail!("--turns {}: must be within 1..=10", args.turns);
     }
@@ -298,7 +312,7 @@ fn set_calibration(document: &mut toml_edit::DocumentMut, fit: &Fit) {
 }
 
 /// Replaces `path` with `text` through a temporary file and a rename (keeping its mode).
-fn write_atomically(path: &Path, text: &str) -> anyhow::Result<()> {
+pub(crate) fn write_atomically(path: &Path, text: &str) -> anyhow::Result<()> {
     let temporary = path.with_extension(format!("tmp.{}", std::process::id()));
     std::fs::write(&temporary, text).with_context(|| format!("writing {}", temporary.display()))?;
     if let Ok(metadata) = std::fs::metadata(path) {

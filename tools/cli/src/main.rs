@@ -1,6 +1,7 @@
 //! `reckon`: the command-line tool of the reckon robot runtime.
 
 mod calibrate;
+mod calibrate_odometry;
 mod doctor;
 mod inspect;
 mod log;

@@ -49,6 +49,38 @@ pub enum MissionCommand {
     },
 }
 
+/// The next sample of `poses`, waking on its event: `None` on Ctrl-C, an error when none comes
+/// for 1 s.
+pub(crate) fn next_pose_of(
+    waitset: &WaitSet<reckon_kit::Ipc>,
+    poses: &TopicSubscriber<Pose>,
+) -> anyhow::Result<Option<Pose>> {
+    let guard = waitset
+        .attach_deadline(poses.listener(), Duration::from_secs(1))
+        .map_err(|e| anyhow!("{e:?}"))?;
+    let mut pose = None;
+    let mut stale = false;
+    while pose.is_none() && !stale {
+        let result = waitset.wait_and_process_once(|id| {
+            if id.has_missed_deadline(&guard) {
+                stale = true;
+            }
+            if let Ok(Some(latest)) = poses.latest() {
+                pose = Some(latest);
+            }
+            CallbackProgression::Continue
+        });
+        if !reckon_kit::node::keep_running(result)? {
+            return Ok(None);
+        }
+    }
+    drop(guard);
+    match pose {
+        Some(pose) => Ok(Some(pose)),
+        None => bail!("no pose for 1 s: is odometry running?"),
+    }
+}
+
 struct Session {
     _node: IpcNode,
     setpoints: TopicPublisher<HeadingSetpoint>,
@@ -85,34 +117,11 @@ impl Session {
 
     /// The next pose, or `None` on Ctrl-C; an error when none comes for 1 s.
     fn next_pose(&mut self) -> anyhow::Result<Option<Pose>> {
-        let guard = self
-            .waitset
-            .attach_deadline(self.poses.listener(), Duration::from_secs(1))
-            .map_err(|e| anyhow!("{e:?}"))?;
-        let mut pose = None;
-        let mut stale = false;
-        while pose.is_none() && !stale {
-            let result = self.waitset.wait_and_process_once(|id| {
-                if id.has_missed_deadline(&guard) {
-                    stale = true;
-                }
-                if let Ok(Some(latest)) = self.poses.latest() {
-                    pose = Some(latest);
-                }
-                CallbackProgression::Continue
-            });
-            if !reckon_kit::node::keep_running(result)? {
-                return Ok(None);
-            }
+        let pose = next_pose_of(&self.waitset, &self.poses)?;
+        if let Some(pose) = pose {
+            self.pose = pose;
         }
-        drop(guard);
-        match pose {
-            Some(pose) => {
-                self.pose = pose;
-                Ok(Some(pose))
-            }
-            None => bail!("no pose for 1 s: is odometry running?"),
-        }
+        Ok(pose)
     }
 
     fn send(

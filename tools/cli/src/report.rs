@@ -466,6 +466,65 @@ pub fn report(args: &ReportArgs) -> anyhow::Result<()> {
             },
         )?;
     }
+    // The EKF's online calibration (E_d, E_b with ±1σ), where the recording has it.
+    let calibration: Vec<(f64, Pose)> = decimate(&run.fused, 0.1)
+        .into_iter()
+        .filter(|(_, p)| p.diameter_ratio > 0.0 && p.wheelbase_scale > 0.0)
+        .collect();
+    if calibration.len() >= 2 {
+        let (first, last) = (calibration[0].1, calibration[calibration.len() - 1].1);
+        let sigma = |v: f64| v.max(0.0).sqrt();
+        let _ = writeln!(
+            md,
+            "## Online calibration (EKF)\n\n| state | start | end | ±1σ at the end |\n|---|---|---|---|\n| wheel-diameter ratio E_d | {:.5} | {:.5} | {:.5} |\n| wheelbase scale E_b | {:.4} | {:.4} | {:.4} |\n\n![online calibration](calibration.png)\n",
+            first.diameter_ratio,
+            last.diameter_ratio,
+            sigma(last.diameter_ratio_variance),
+            first.wheelbase_scale,
+            last.wheelbase_scale,
+            sigma(last.wheelbase_scale_variance)
+        );
+        // Both as per cent off their end values, with the ±1σ band of each.
+        let series =
+            |label: &str, colour: &'static str, value: fn(&Pose) -> (f64, f64), band: f64| {
+                let end = value(&last).0;
+                Series {
+                    label: label.into(),
+                    colour,
+                    points: calibration
+                        .iter()
+                        .map(|(t, p)| {
+                            let (v, variance) = value(p);
+                            (
+                                *t,
+                                100.0 * (v / end - 1.0) + band * 100.0 * sigma(variance) / end,
+                            )
+                        })
+                        .collect(),
+                    markers: false,
+                }
+            };
+        let ratio = |p: &Pose| (p.diameter_ratio, p.diameter_ratio_variance);
+        let base = |p: &Pose| (p.wheelbase_scale, p.wheelbase_scale_variance);
+        write_chart(
+            &args.out,
+            "calibration",
+            &Chart {
+                title: "Online calibration: E_d and E_b against their final values (±1σ)".into(),
+                x_label: "time [s]".into(),
+                y_label: "off the final value [%]".into(),
+                series: vec![
+                    series("E_d (diameter ratio)", "#d62728", ratio, 0.0),
+                    series("E_d + 1σ", "#f4a6a6", ratio, 1.0),
+                    series("E_d − 1σ", "#f4a6a6", ratio, -1.0),
+                    series("E_b (wheelbase scale)", "#1f77b4", base, 0.0),
+                    series("E_b + 1σ", "#a6c8f4", base, 1.0),
+                    series("E_b − 1σ", "#a6c8f4", base, -1.0),
+                ],
+                equal_axes: false,
+            },
+        )?;
+    }
     let summary = args.out.join("report.md");
     std::fs::write(&summary, &md).with_context(|| format!("writing {}", summary.display()))?;
     println!("{md}");

@@ -283,6 +283,13 @@ impl Top {
                     "estimator  glitches rejected {}  compass fused {} rejected {}",
                     pose.glitches_rejected, pose.compass_accepted, pose.compass_rejected
                 ));
+                lines.push(format!(
+                    "calibration  E_d {:.5} ± {:.5}  E_b {:.4} ± {:.4}",
+                    pose.diameter_ratio,
+                    pose.diameter_ratio_variance.max(0.0).sqrt(),
+                    pose.wheelbase_scale,
+                    pose.wheelbase_scale_variance.max(0.0).sqrt()
+                ));
             }
             None => lines.push("pose  (no odometry/fused)".into()),
         }
