@@ -2,7 +2,7 @@
 //! one process, reproducing the seven runs of the paper's Table I (offline, deterministic).
 
 use reckon_ipc_types::{Compass, Create2Sensors, link_state};
-use reckon_odometry::estimator::Estimator;
+use reckon_odometry::estimator::{CalibrationPrior, Estimator};
 use reckon_odometry::kinematics::{paper_step, wrap_angle};
 use reckon_sim::rng::Rng;
 use reckon_sim::world::{World, WorldParams};
@@ -22,6 +22,50 @@ pub struct Conditions {
     pub glitch_rate: f64,
     /// Compass noise [deg].
     pub compass_noise_deg: f64,
+    /// Effective wheelbase / nominal.
+    pub wheelbase_scale: f64,
+    /// Carpet drift (fraction of the distance, towards `carpet_grain_rad`).
+    pub carpet_drift: f64,
+    /// Direction of the carpet's push [rad].
+    pub carpet_grain_rad: f64,
+    /// The wheel noise the estimator is configured with for this robot (`[odometry]
+    /// wheel_noise_fraction`).
+    pub ekf_wheel_noise_fraction: f64,
+}
+
+impl Conditions {
+    /// The world of run `seed` under these conditions.
+    pub fn world(&self, seed: u64) -> WorldParams {
+        WorldParams {
+            seed,
+            left_diameter_scale: self.diameter_scale.0,
+            right_diameter_scale: self.diameter_scale.1,
+            wheelbase_scale: self.wheelbase_scale,
+            carpet_drift: self.carpet_drift,
+            carpet_grain_rad: self.carpet_grain_rad,
+            speed_noise: self.speed_noise,
+            slip: self.slip,
+            glitch_rate: self.glitch_rate,
+            persistent_glitch_fraction: 0.3,
+            ..WorldParams::default()
+        }
+    }
+
+    /// The estimator's settings for this robot.
+    pub fn ekf_params(&self) -> reckon_odometry::ekf::EkfParams {
+        reckon_odometry::ekf::EkfParams {
+            wheel_noise_fraction: self.ekf_wheel_noise_fraction,
+            ..reckon_odometry::ekf::EkfParams::default()
+        }
+    }
+
+    /// The true calibration (E_d, E_b) of these conditions.
+    pub fn truth(&self) -> reckon_odometry::kinematics::Calibration {
+        reckon_odometry::kinematics::Calibration {
+            diameter_ratio: self.diameter_scale.1 / self.diameter_scale.0,
+            wheelbase_scale: self.wheelbase_scale,
+        }
+    }
 }
 
 /// Paper-like conditions.
@@ -31,6 +75,20 @@ pub const PAPER_LIKE: Conditions = Conditions {
     slip: 0.003,
     glitch_rate: 0.02,
     compass_noise_deg: 2.0,
+    wheelbase_scale: 1.0,
+    carpet_drift: 0.0,
+    carpet_grain_rad: 0.0,
+    ekf_wheel_noise_fraction: 0.02,
+};
+
+/// Paper-like conditions with a real Create 2's systematic errors besides the diameters: the
+/// effective wheelbase 3 % wide and a carpet pushing 1 mm per metre sideways (the simulator's
+/// defaults in `config/sim.toml` are of this kind).
+pub const SYSTEMATIC: Conditions = Conditions {
+    wheelbase_scale: 1.03,
+    carpet_drift: 0.001,
+    carpet_grain_rad: core::f64::consts::FRAC_PI_2,
+    ..PAPER_LIKE
 };
 
 /// One run's results.
@@ -54,19 +112,25 @@ pub struct RunResult {
 
 /// Runs Table I test `index` (0-based) under `conditions`.
 pub fn run(index: usize, conditions: &Conditions) -> RunResult {
+    run_with(index, conditions, CalibrationPrior::default(), true)
+}
+
+/// Runs Table I test `index` under `conditions`, the estimator starting from `prior`, with or
+/// without the compass.
+pub fn run_with(
+    index: usize,
+    conditions: &Conditions,
+    prior: CalibrationPrior,
+    compass_on: bool,
+) -> RunResult {
     let (speed, seconds) = TABLE_1[index];
-    let mut world = World::new(WorldParams {
-        seed: 1000 + index as u64,
-        left_diameter_scale: conditions.diameter_scale.0,
-        right_diameter_scale: conditions.diameter_scale.1,
-        speed_noise: conditions.speed_noise,
-        slip: conditions.slip,
-        glitch_rate: conditions.glitch_rate,
-        persistent_glitch_fraction: 0.3,
-        ..WorldParams::default()
-    });
+    let mut world = World::new(conditions.world(1000 + index as u64));
     let mut compass_rng = Rng::new(2000 + index as u64);
-    let mut estimator = Estimator::default();
+    let mut estimator = Estimator::with_prior(
+        reckon_odometry::glitch::GlitchParams::default(),
+        conditions.ekf_params(),
+        prior,
+    );
     let step_ns = 15_000_000u64;
     let compass_period_ns = 13_333_333u64; // 75 Hz
     let steps = (seconds / 0.015).round() as u64;
@@ -111,7 +175,9 @@ pub fn run(index: usize, conditions: &Conditions) -> RunResult {
                 ..Compass::default()
             };
             compass.header.acquired_ns = next_compass_ns;
-            estimator.on_compass(&compass);
+            if compass_on {
+                estimator.on_compass(&compass);
+            }
             next_compass_ns += compass_period_ns;
         }
         let (left, right) = world.read_encoders();

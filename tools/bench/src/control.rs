@@ -1,84 +1,25 @@
 //! Controller benchmarks, offline in the simulator's physics: the paper's Test 1 open-loop and
 //! closed-loop with the drift-making wheel mismatch, and a 90° step turn.
 
-use reckon_heading_controller::mission::Controller;
-use reckon_ipc_types::{Compass, Create2Sensors, HeadingSetpoint, link_state, setpoint_mode};
-use reckon_odometry::estimator::Estimator;
+use crate::accuracy::{Conditions, PAPER_LIKE};
+use crate::rig::Rig;
+use reckon_ipc_types::{HeadingSetpoint, setpoint_mode};
+use reckon_odometry::estimator::CalibrationPrior;
 use reckon_odometry::kinematics::wrap_angle;
-use reckon_sim::rng::Rng;
 use reckon_sim::world::{World, WorldParams};
 
-const STEP_NS: u64 = 15_000_000;
+/// The drift-making wheel mismatch with 2 % wheel speed noise, a 75 Hz compass with 2° noise.
+const CONDITIONS: Conditions = Conditions {
+    diameter_scale: (1.004, 0.996),
+    speed_noise: 0.02,
+    slip: 0.0,
+    glitch_rate: 0.0,
+    ..PAPER_LIKE
+};
 
-/// The world, the estimator (with a 75 Hz, 2°-noise compass) and the controller in a loop.
-struct ClosedLoop {
-    world: World,
-    estimator: Estimator,
-    controller: Controller,
-    compass_rng: Rng,
-    now_ns: u64,
-    next_compass_ns: u64,
-    command: (i16, i16),
-}
-
-impl ClosedLoop {
-    fn new(seed: u64) -> Self {
-        let world = World::new(WorldParams {
-            seed,
-            left_diameter_scale: 1.004,
-            right_diameter_scale: 0.996,
-            speed_noise: 0.02,
-            ..WorldParams::default()
-        });
-        Self {
-            world,
-            estimator: Estimator::default(),
-            controller: Controller::default(),
-            compass_rng: Rng::new(seed + 1),
-            now_ns: 0,
-            next_compass_ns: 0,
-            command: (0, 0),
-        }
-    }
-
-    fn step(&mut self) {
-        self.world
-            .command(f64::from(self.command.0), f64::from(self.command.1));
-        self.world.step(STEP_NS as f64 * 1e-9);
-        self.now_ns += STEP_NS;
-        while self.next_compass_ns <= self.now_ns {
-            let mut compass = Compass {
-                yaw_rad: wrap_angle(
-                    self.world.yaw_rad + 2f64.to_radians() * self.compass_rng.normal(),
-                ),
-                yaw_variance_rad2: (3f64.to_radians()).powi(2) as f32,
-                field_norm_ratio: 1.0,
-                valid: 1,
-                ..Compass::default()
-            };
-            compass.header.acquired_ns = self.next_compass_ns;
-            self.estimator.on_compass(&compass);
-            self.next_compass_ns += 13_333_333;
-        }
-        let (left, right) = self.world.read_encoders();
-        let mut sample = Create2Sensors {
-            left_encoder_counts: left,
-            right_encoder_counts: right,
-            requested_left_mm_s: self.command.0,
-            requested_right_mm_s: self.command.1,
-            link_state: link_state::UP,
-            ..Create2Sensors::default()
-        };
-        sample.header.acquired_ns = self.now_ns;
-        if let Some(estimates) = self.estimator.on_sensors(&sample) {
-            let mut pose = estimates.fused;
-            pose.header.acquired_ns = self.now_ns;
-            self.command = self
-                .controller
-                .on_pose(&pose, self.now_ns)
-                .unwrap_or((0, 0));
-        }
-    }
+/// The world, the estimator (with the compass) and the controller in a loop.
+fn closed_loop(seed: u64) -> Rig {
+    Rig::new(&CONDITIONS, seed, CalibrationPrior::default(), true)
 }
 
 /// Lateral deviation [m] at the end of Test 1 (75 mm/s, 65 s): open loop, closed loop.
@@ -95,7 +36,7 @@ pub fn test1_lateral_deviation() -> (f64, f64) {
     for _ in 0..steps {
         open.step(0.015);
     }
-    let mut closed = ClosedLoop::new(7);
+    let mut closed = closed_loop(7);
     let setpoint = HeadingSetpoint {
         yaw_rad: 0.0,
         speed_mm_s: 75.0,
@@ -111,7 +52,7 @@ pub fn test1_lateral_deviation() -> (f64, f64) {
 
 /// A 90° turn in place: (overshoot [deg], settling time to ±2° [s], steady-state error [deg]).
 pub fn step_turn(gains: reckon_heading_controller::pid::PidGains) -> (f64, f64, f64) {
-    let mut run = ClosedLoop::new(11);
+    let mut run = closed_loop(11);
     run.controller.gains = gains;
     let target = core::f64::consts::FRAC_PI_2;
     let setpoint = HeadingSetpoint {

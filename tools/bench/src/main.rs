@@ -3,12 +3,14 @@
 
 mod accuracy;
 mod bridge;
+mod calibration;
 mod control;
 mod cost;
 mod daemon;
 mod foxglove;
 mod logging;
 mod pipeline;
+mod rig;
 mod serial;
 mod stats;
 
@@ -31,6 +33,9 @@ enum Command {
     Accuracy,
     /// Heading controller: Test 1 open vs closed loop, 90° step turn (offline).
     Controller,
+    /// Odometry calibration: UMBmark before/after, Table I on dead reckoning alone, a 360°
+    /// spin, the EKF's online estimation of E_d and E_b (offline, deterministic).
+    Calibration,
     /// Logger throughput, CPU at the stack's rate, file size per hour.
     Logger,
     /// OI stream decoder throughput.
@@ -124,8 +129,14 @@ fn main() -> anyhow::Result<()> {
             println!(
                 "{table}\n\nTargets (EKF ≤ 1 % of distance, heading RMS ≤ 3°) met on every run: {met}"
             );
+            let (step_ns, compass_ns) = accuracy::step_time_ns();
+            println!("estimator step {step_ns:.0} ns, compass update {compass_ns:.0} ns (medians)");
         }
         Command::Controller => println!("{}", control::report()),
+        Command::Calibration => {
+            let (section, met) = calibration::report();
+            println!("{section}\ntargets met: {met}");
+        }
         Command::Logger => println!("{}", logging::report(&bin_dir())?),
         Command::Decoder => println!("{}", serial::decoder_throughput()),
         Command::SerialLatency { frames } => {
@@ -147,6 +158,7 @@ fn main() -> anyhow::Result<()> {
             let (accuracy_table, accuracy_met) = accuracy::report();
             let (step_ns, compass_ns) = accuracy::step_time_ns();
             let controller = control::report();
+            let (calibration, calibration_met) = calibration::report();
             eprintln!("[1/3] decoder throughput");
             let decoder = serial::decoder_throughput();
             eprintln!("[2/3] serial driver latency");
@@ -189,6 +201,7 @@ the actual distance. Targets: EKF ≤ 1 % and heading RMS ≤ 3° on every run �
 Criterion measures the same step with `cargo bench -p reckon-odometry` (not run by `all`).\n\n\
 ## Heading controller\n\n`reckon-bench controller`: the simulator's physics, the estimator (fed a 75 Hz compass \
 with 2° noise) and the controller core in one loop, offline.\n\n{controller}\n\n\
+## Odometry calibration: UMBmark and online estimation\n\n`reckon-bench calibration`. Targets met: **{calibration_met}**.\n\n{calibration}\n\n\
 ## OI stream decoder throughput\n\nThe driver's 22-packet stream frame (59 bytes), decoded in 64-byte reads by \
 `StreamDecoder::expecting`, for 2 s per input.\n\n{decoder}\n\n\
 ## Serial driver latency\n\nThe benchmark plays the robot on a pty: it writes a stream frame, waits 0.3 ms, \
