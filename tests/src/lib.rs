@@ -221,16 +221,22 @@ impl Harness {
     /// waits until the heading controller runs; returns the daemon's pid and the config path.
     pub fn start_shipped_stack(&self, calibrated: bool) -> (u32, PathBuf) {
         let config = self.shipped_config(calibrated);
+        (self.start_stack(&config), config)
+    }
+
+    /// Starts `reckond` on `config` and waits until the heading controller runs; returns the
+    /// daemon's pid.
+    pub fn start_stack(&self, config: &Path) -> u32 {
         let mut daemon = self.command("reckond");
-        daemon.arg(&config);
+        daemon.arg(config);
         let pid = self.spawn(daemon);
         assert!(
             wait_until(Duration::from_secs(20), || self
                 .service_status("heading-controller")
                 .is_some_and(|r| r["state"] == "running")),
-            "the shipped stack did not come up"
+            "the stack did not come up"
         );
-        (pid, config)
+        pid
     }
 
     /// The MCAP files the shipped stack's logger wrote (`/tmp/reckon-<prefix>/mcap`), sorted.
