@@ -40,7 +40,10 @@ fn calibrate_odometry_measures_the_simulators_systematic_errors() {
             .map_or(text.len(), |e| header + e + 1);
         text.replace_range(start..end, "\n");
     }
-    assert!(!text.contains("[odometry.calibration]"), "{text}");
+    assert!(
+        !text.lines().any(|l| l.trim() == "[odometry.calibration]"),
+        "{text}"
+    );
     let config = harness.write_file("uncalibrated.toml", &text);
     let table: toml::Table = text.parse().unwrap();
     let truth_ratio = simulator_arg(&table, "--right-diameter-scale")

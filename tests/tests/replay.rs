@@ -7,7 +7,7 @@ use std::time::Duration;
 #[test]
 fn a_recorded_run_replays_bit_identically_and_republishes() {
     let harness = Harness::new("replay", Duration::from_secs(150));
-    let (daemon, _config) = harness.start_shipped_stack(true);
+    let (daemon, config) = harness.start_shipped_stack(true);
     let (ok, stdout, stderr) =
         harness.reckon(&["drive", "--heading", "15", "--speed", "150", "--time", "4"]);
     assert!(ok, "{stdout}{stderr}");
@@ -20,7 +20,8 @@ fn a_recorded_run_replays_bit_identically_and_republishes() {
 
     let mut args = vec!["replay"];
     args.extend(files.iter().map(String::as_str));
-    args.extend(["--through", "odometry", "--check"]);
+    let config = config.display().to_string();
+    args.extend(["--through", "odometry", "--check", "--config", &config]);
     let (ok, stdout, stderr) = harness.reckon(&args);
     eprintln!("{stdout}");
     if !ok {

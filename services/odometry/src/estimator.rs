@@ -285,6 +285,33 @@ impl Estimator {
         outcome
     }
 
+    /// The estimator the `[odometry]` table of the configuration describes (the service and
+    /// `reckon replay --through odometry` build it the same way): its wheel noise, whether the
+    /// calibration learns online, and the calibration it starts from.
+    pub fn configured(config: &reckon_config::odometry::OdometryConfig) -> Self {
+        let params = EkfParams {
+            wheel_noise_fraction: config.wheel_noise_fraction,
+            ..EkfParams::default()
+        };
+        let table = config.calibration;
+        let prior = CalibrationPrior {
+            calibration: Calibration {
+                diameter_ratio: table.diameter_ratio,
+                wheelbase_scale: table.wheelbase_scale,
+            },
+            sigma: [table.diameter_ratio_sigma, table.wheelbase_scale_sigma],
+        };
+        if config.online_calibration {
+            Self::with_prior(GlitchParams::default(), params, prior)
+        } else {
+            let frozen = CalibrationPrior {
+                sigma: [0.0; 2],
+                ..prior
+            };
+            Self::with_prior(GlitchParams::default(), params.frozen(), frozen)
+        }
+    }
+
     /// Takes a new configured calibration (after `reckon calibrate odometry` and a restart
     /// from a checkpoint): when it differs from the one this estimator started from, dead
     /// reckoning applies it from now on and the EKF's calibration states restart from it.
@@ -644,6 +671,54 @@ mod tests {
         assert_eq!(
             Checkpoint::read(&bytes[..10], GlitchParams::default(), EkfParams::default()),
             Err(CheckpointError::Length(10))
+        );
+    }
+
+    #[test]
+    fn the_calibration_survives_a_checkpoint_and_a_new_one_from_the_config_replaces_it() {
+        let mut config = reckon_config::odometry::OdometryConfig::default();
+        config.calibration.diameter_ratio = 0.992;
+        config.calibration.wheelbase_scale = 1.03;
+        let mut estimator = Estimator::configured(&config);
+        assert_eq!(estimator.dead_reckoning, DeadReckoning::default());
+        for i in 0..50u64 {
+            estimator.on_sensors(&sensors(
+                (i * 7) as u16,
+                (i * 7) as u16,
+                i * 15_000_000,
+                200,
+            ));
+        }
+        // Equal counts with E_d < 1: the left wheel is the larger, dead reckoning turns right.
+        assert!(estimator.dead_reckoning.theta_rad < 0.0);
+        estimator.ekf.state[crate::ekf::WHEELBASE_SCALE] = 1.031; // as if learned online
+        let mut bytes = [0u8; CHECKPOINT_BYTES];
+        Checkpoint {
+            estimator,
+            next_dead_reckoning_sequence: 1,
+            next_fused_sequence: 1,
+        }
+        .write(&mut bytes);
+        let mut back = Checkpoint::read(&bytes, estimator.glitch, estimator.ekf_params)
+            .unwrap()
+            .estimator;
+        assert_eq!(back.prior, estimator.prior);
+        assert_eq!(back.ekf.calibration().wheelbase_scale, 1.031);
+        // The same configuration keeps what was learned; a new one takes over, the pose stays.
+        assert!(!back.reconfigure(Estimator::configured(&config).prior));
+        assert_eq!(back.ekf.calibration().wheelbase_scale, 1.031);
+        config.calibration.wheelbase_scale = 1.02;
+        assert!(back.reconfigure(Estimator::configured(&config).prior));
+        assert_eq!(back.ekf.calibration().wheelbase_scale, 1.02);
+        assert_eq!(back.prior.calibration.wheelbase_scale, 1.02);
+        assert_eq!(back.dead_reckoning, estimator.dead_reckoning);
+        // Online estimation off: the calibration states are frozen.
+        config.online_calibration = false;
+        let frozen = Estimator::configured(&config);
+        assert!(!frozen.ekf_params.learns());
+        assert_eq!(
+            frozen.ekf.covariance[(crate::ekf::DIAMETER_RATIO, crate::ekf::DIAMETER_RATIO)],
+            0.0
         );
     }
 

@@ -11,7 +11,6 @@ use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicS
 use reckon_odometry::ekf::EkfParams;
 use reckon_odometry::estimator::{CHECKPOINT_BYTES, CalibrationPrior, Checkpoint, Estimator};
 use reckon_odometry::glitch::GlitchParams;
-use reckon_odometry::kinematics::Calibration;
 use std::os::unix::fs::FileExt;
 use std::path::PathBuf;
 
@@ -117,30 +116,11 @@ fn run(args: &Args) -> anyhow::Result<()> {
             .with_context(|| format!("creating {}", parent.display()))?;
     }
     let config = reckon_config::odometry::load(args.config.as_deref())?;
-    let params = EkfParams {
-        wheel_noise_fraction: config.wheel_noise_fraction,
-        ..EkfParams::default()
-    };
-    let params = if config.online_calibration {
-        params
-    } else {
-        params.frozen()
-    };
-    let table = config.calibration;
-    let prior = CalibrationPrior {
-        calibration: Calibration {
-            diameter_ratio: table.diameter_ratio,
-            wheelbase_scale: table.wheelbase_scale,
-        },
-        sigma: if config.online_calibration {
-            [table.diameter_ratio_sigma, table.wheelbase_scale_sigma]
-        } else {
-            [0.0; 2]
-        },
-    };
+    let configured = Estimator::configured(&config);
+    let (params, prior) = (configured.ekf_params, configured.prior);
     tracing::info!(
-        diameter_ratio = table.diameter_ratio,
-        wheelbase_scale = table.wheelbase_scale,
+        diameter_ratio = prior.calibration.diameter_ratio,
+        wheelbase_scale = prior.calibration.wheelbase_scale,
         online = config.online_calibration,
         "odometry calibration"
     );

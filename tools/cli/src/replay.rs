@@ -21,6 +21,10 @@ pub struct ReplayArgs {
     /// With --through: compare every output with the recorded one, bit for bit.
     #[arg(long)]
     check: bool,
+    /// With --through odometry: the configuration file of the stack that recorded the run
+    /// (its `[odometry]` table: calibration, wheel noise); without it, the defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
     /// Republish the recorded topics at their recorded pace (use a prefix of its own).
     #[arg(long, conflicts_with = "through")]
     publish: bool,
@@ -112,7 +116,20 @@ fn through_odometry(args: &ReplayArgs) -> anyhow::Result<()> {
     // Within each publisher the file order is the publish order; sort to be sure.
     recording.sensors.sort_by_key(|s| s.header.published_ns);
     recording.compass.sort_by_key(|s| s.header.published_ns);
-    let outcome = replay(reckon_odometry::estimator::Estimator::default(), &recording);
+    let config = reckon_config::odometry::load(args.config.as_deref())?;
+    if args.config.is_none()
+        && let Some(first) = recording.dead_reckoning.first()
+        && (first.diameter_ratio != 1.0 || first.wheelbase_scale != 1.0)
+    {
+        eprintln!(
+            "note: the recording's dead reckoning ran with a calibration (E_d {}, E_b {}); give --config FILE of the stack that recorded it",
+            first.diameter_ratio, first.wheelbase_scale
+        );
+    }
+    let outcome = replay(
+        reckon_odometry::estimator::Estimator::configured(&config),
+        &recording,
+    );
     println!(
         "replayed {} sensor frames and {} compass samples through the odometry core; compared {} poses ({} frames without a recorded pose)",
         outcome.frames, outcome.compass, outcome.compared, outcome.unmatched
