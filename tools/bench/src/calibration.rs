@@ -220,7 +220,7 @@ fn section(title: &str, conditions: &Conditions) -> Figures {
         after.counter_clockwise_m.1,
         after.e_max_syst_m,
     );
-    out.push_str("| Table I, dead reckoning only (no compass): final error % of distance | speed mm/s | time s | nominal | **calibrated** | with the true calibration (the noise floor) |\n|---|---|---|---|---|---|\n");
+    out.push_str("| Table I, dead reckoning only (no compass): final error % of distance | speed mm/s | time s | nominal | **calibrated** | with the true calibration (noise alone) |\n|---|---|---|---|---|---|\n");
     let fixed = |calibration: Calibration| CalibrationPrior {
         calibration,
         sigma: [0.0; 2],
