@@ -2,7 +2,7 @@
 //! Fed samples only (their own times), so the same inputs give bit-identical outputs.
 
 use crate::ekf::{
-    CompassOutcome, Covariance, DIAMETER_RATIO, Ekf, EkfParams, STATES, State, WHEELBASE_SCALE,
+    CompassOutcome, Covariance, DIAMETER_RATIO, Ekf, EkfParams, STATES, WHEELBASE_SCALE,
 };
 use crate::glitch::{GlitchParams, Verdict, WheelGate};
 use crate::kinematics::{Calibration, DeadReckoning, wrap_angle};
@@ -411,6 +411,10 @@ pub const CHECKPOINT_BYTES: usize = 8 * CHECKPOINT_WORDS;
 const CHECKPOINT_WORDS: usize =
     3 + 1 + 6 + 4 + STATES + STATES * STATES + 1 + 4 + 1 + 2 + 2 + 4 + 1;
 const CHECKPOINT_MAGIC: u64 = 0x5245_434b_4f44_4f32; // "RECKODO2"
+// Version 1, still read: written before the calibration states (2026-12-15 and earlier).
+const V1_WORDS: usize = 48;
+const V1_BYTES: usize = 8 * V1_WORDS;
+const V1_MAGIC: u64 = 0x5245_434b_4f44_4f31; // "RECKODO1"
 
 /// Why a checkpoint could not be used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -426,8 +430,11 @@ pub enum CheckpointError {
 impl std::fmt::Display for CheckpointError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Self::Length(n) => write!(f, "{n} bytes, expected {CHECKPOINT_BYTES}"),
-            Self::Magic => write!(f, "not a reckon odometry checkpoint (version 2)"),
+            Self::Length(n) => write!(
+                f,
+                "{n} bytes, expected {CHECKPOINT_BYTES} (or {V1_BYTES}, version 1)"
+            ),
+            Self::Magic => write!(f, "not a reckon odometry checkpoint (version 1 or 2)"),
             Self::Checksum => write!(f, "checksum mismatch (damaged or torn)"),
         }
     }
@@ -515,19 +522,22 @@ impl Checkpoint {
         glitch: GlitchParams,
         ekf_params: EkfParams,
     ) -> Result<Self, CheckpointError> {
-        if bytes.len() != CHECKPOINT_BYTES {
-            return Err(CheckpointError::Length(bytes.len()));
-        }
+        // Version 1 (before the calibration states): 48 words, a 3-state EKF, no prior.
+        let (length, magic, states) = match bytes.len() {
+            CHECKPOINT_BYTES => (CHECKPOINT_WORDS, CHECKPOINT_MAGIC, STATES),
+            V1_BYTES => (V1_WORDS, V1_MAGIC, 3),
+            other => return Err(CheckpointError::Length(other)),
+        };
         let mut words = [0u64; CHECKPOINT_WORDS];
         for (word, chunk) in words.iter_mut().zip(bytes.chunks_exact(8)) {
             let mut le = [0u8; 8];
             le.copy_from_slice(chunk);
             *word = u64::from_le_bytes(le);
         }
-        if words[0] != CHECKPOINT_MAGIC {
+        if words[0] != magic {
             return Err(CheckpointError::Magic);
         }
-        if checksum(&words[..CHECKPOINT_WORDS - 1]) != words[CHECKPOINT_WORDS - 1] {
+        if checksum(&words[..length - 1]) != words[length - 1] {
             return Err(CheckpointError::Checksum);
         }
         let mut i = 1;
@@ -553,13 +563,17 @@ impl Checkpoint {
             theta_rad: f64::from_bits(take()),
             odometer_m: f64::from_bits(take()),
         };
-        let mut state = State::zeros();
-        for value in state.iter_mut() {
-            *value = f64::from_bits(take());
+        // A version-1 checkpoint fills the pose block; its calibration states stay nominal
+        // and certain, and the configured prior replaces them (`reconfigure`).
+        let mut state = Ekf::default().state;
+        for index in 0..states {
+            state[index] = f64::from_bits(take());
         }
         let mut covariance = Covariance::zeros();
-        for value in covariance.iter_mut() {
-            *value = f64::from_bits(take());
+        for col in 0..states {
+            for row in 0..states {
+                covariance[(row, col)] = f64::from_bits(take());
+            }
         }
         estimator.ekf = Ekf {
             state,
@@ -584,12 +598,19 @@ impl Checkpoint {
         estimator.last_sensor_ns = take();
         estimator.last_innovation = (f64::from_bits(take()), f64::from_bits(take()));
         estimator.speeds = (f64::from_bits(take()), f64::from_bits(take()));
-        estimator.prior = CalibrationPrior {
-            calibration: Calibration {
-                diameter_ratio: f64::from_bits(take()),
-                wheelbase_scale: f64::from_bits(take()),
-            },
-            sigma: [f64::from_bits(take()), f64::from_bits(take())],
+        estimator.prior = if states == STATES {
+            CalibrationPrior {
+                calibration: Calibration {
+                    diameter_ratio: f64::from_bits(take()),
+                    wheelbase_scale: f64::from_bits(take()),
+                },
+                sigma: [f64::from_bits(take()), f64::from_bits(take())],
+            }
+        } else {
+            CalibrationPrior {
+                calibration: Calibration::NOMINAL,
+                sigma: [0.0; 2],
+            }
         };
         estimator.catching_up = has_gates;
         Ok(Self {
@@ -720,6 +741,54 @@ mod tests {
             frozen.ekf.covariance[(crate::ekf::DIAMETER_RATIO, crate::ekf::DIAMETER_RATIO)],
             0.0
         );
+    }
+
+    #[test]
+    fn a_version_1_checkpoint_still_resumes_the_pose() {
+        // Version 1 as it was written: magic, sequences, gates, dead reckoning, a 3-state EKF
+        // (state, covariance column by column), odometer, counters, time, innovation, speeds,
+        // zeros up to word 47, the checksum in word 47.
+        let mut words = [0u64; V1_WORDS];
+        let values: Vec<u64> = [
+            vec![V1_MAGIC, 12, 13, 1],
+            vec![
+                700,
+                5_000_000,
+                200f64.to_bits(),
+                710,
+                5_000_000,
+                200f64.to_bits(),
+            ],
+            [1.5f64, -0.25, 0.1, 2.0]
+                .iter()
+                .map(|v| v.to_bits())
+                .collect(),
+            [1.49f64, -0.24, 0.11].iter().map(|v| v.to_bits()).collect(),
+            [1e-4f64, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-5]
+                .iter()
+                .map(|v| v.to_bits())
+                .collect(),
+            vec![2.01f64.to_bits(), 3 | (1 << 32), 0, 40, 0, 5_000_000],
+            [0.0f64, 0.0, 0.2, 0.0]
+                .iter()
+                .map(|v| v.to_bits())
+                .collect(),
+        ]
+        .concat();
+        words[..values.len()].copy_from_slice(&values);
+        words[V1_WORDS - 1] = checksum(&words[..V1_WORDS - 1]);
+        let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
+        let mut back =
+            Checkpoint::read(&bytes, GlitchParams::default(), EkfParams::default()).unwrap();
+        assert_eq!(back.next_fused_sequence, 13);
+        assert_eq!(back.estimator.dead_reckoning.x_m, 1.5);
+        assert_eq!(back.estimator.ekf.state[2], 0.11);
+        assert_eq!(back.estimator.ekf.covariance[(2, 2)], 1e-5);
+        assert_eq!(back.estimator.counters.glitches_rejected, 3);
+        assert_eq!(back.estimator.ekf.calibration(), Calibration::NOMINAL);
+        // The configured calibration takes over from the nominal one.
+        assert!(back.estimator.reconfigure(CalibrationPrior::default()));
+        assert_eq!(back.estimator.dead_reckoning.x_m, 1.5);
     }
 
     #[test]
