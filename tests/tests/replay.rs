@@ -1,6 +1,9 @@
 //! `reckon replay`: a recorded run through the estimator core in lock-step is bit-identical;
 //! republished, it feeds the tools of another stack; a file that is not MCAP is refused.
 
+use reckon_ipc_types::{WheelSpeedCommand, registry};
+use reckon_kit::topic::SubscriberOptions;
+use reckon_kit::{TopicSubscriber, monotonic_ns};
 use reckon_tests::Harness;
 use std::time::Duration;
 
@@ -43,8 +46,19 @@ fn a_recorded_run_replays_bit_identically_and_republishes() {
         "compass samples were part of the replay: {stdout}"
     );
 
-    // Republished under another prefix, the recording feeds that stack's tools.
-    let other = Harness::new("replay_target", Duration::from_secs(90));
+    // Republished under another prefix, the recording feeds that stack's tools, but not its
+    // motors: the command topics stay out unless asked for.
+    let other = Harness::new("replay_target", Duration::from_secs(150));
+    let node = other.node("commands");
+    let wheels = TopicSubscriber::<WheelSpeedCommand>::new(
+        &node,
+        registry::WHEEL_SPEEDS,
+        SubscriberOptions {
+            buffer_size: 1024,
+            history: 0,
+        },
+    )
+    .unwrap();
     let mut publish = other.command("reckon");
     publish
         .arg("replay")
@@ -69,11 +83,62 @@ fn a_recorded_run_replays_bit_identically_and_republishes() {
         std::fs::read_to_string(&replay_log).unwrap_or_default()
     );
     assert_eq!(stdout.lines().count(), 3, "{stdout}");
-    let status = other.wait_exit(replaying, Duration::from_secs(30));
+    // Drained while the replay runs (a sample of a publisher that is gone is gone).
+    let mut commands = 0;
+    let mut status = None;
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while status.is_none() && std::time::Instant::now() < deadline {
+        wheels.drain(|_| commands += 1).unwrap();
+        status = other.wait_exit(replaying, Duration::from_millis(50));
+    }
     assert!(
         status.is_some_and(|s| s.success()),
         "replay --publish ended: {status:?}"
     );
+    assert_eq!(commands, 0, "wheel commands were republished by default");
+    let (ok, _, stderr) = other.reckon(&[
+        "replay",
+        &files[0],
+        "--publish",
+        "--topic",
+        "control/wheel_speeds",
+    ]);
+    assert!(!ok && stderr.contains("--include-commands"), "{stderr}");
+    // Asked for, they come with their deadlines moved to now (not the recording's times).
+    let mut args = vec!["replay"];
+    args.extend(files.iter().map(String::as_str));
+    args.extend([
+        "--publish",
+        "--rate",
+        "4",
+        "--include-commands",
+        "--topic",
+        "control/wheel_speeds",
+    ]);
+    let started_ns = monotonic_ns();
+    let mut command = other.command("reckon");
+    command.args(&args);
+    let replaying = other.spawn(command);
+    // Drained while the replay runs (a sample of a publisher that is gone is gone).
+    let mut restamped = 0;
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while restamped < 20 && std::time::Instant::now() < deadline {
+        wheels
+            .drain(|command| {
+                assert!(
+                    command.valid_until_ns >= started_ns
+                        && command.valid_until_ns >= command.header.acquired_ns
+                        && command.valid_until_ns < monotonic_ns() + 5_000_000_000,
+                    "{command:?} (replay started at {started_ns})"
+                );
+                restamped += 1;
+            })
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let status = other.wait_exit(replaying, Duration::from_secs(30));
+    assert!(status.is_some_and(|s| s.success()), "{status:?}");
+    assert!(restamped >= 20, "{restamped} wheel commands republished");
 
     // Not MCAP: a one-line reason, non-zero exit.
     let bogus = harness.write_file("not.mcap", "hello");

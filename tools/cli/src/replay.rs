@@ -34,6 +34,11 @@ pub struct ReplayArgs {
     /// With --publish: topics to republish (default: every sensor and estimate topic).
     #[arg(long)]
     topic: Vec<String>,
+    /// With --publish: also republish the command topics (control/*, sim/faults), each
+    /// deadline restamped to now + its recorded validity. Off by default: a replay must not
+    /// drive a robot by surprise.
+    #[arg(long)]
+    include_commands: bool,
 }
 
 pub fn replay_command(prefix: &Prefix, args: &ReplayArgs) -> anyhow::Result<()> {
@@ -155,6 +160,32 @@ fn through_odometry(args: &ReplayArgs) -> anyhow::Result<()> {
 /// The control plane stays live: only data topics are republished.
 const NOT_REPUBLISHED: &[&str] = &["reckon/heartbeat", "daemon/status", "daemon/events"];
 
+/// Topics that command the robot or the simulator: republished only with --include-commands.
+fn is_command(topic: &Topic) -> bool {
+    topic.name.starts_with("control/") || topic.name == registry::SIM_FAULTS.name
+}
+
+/// A recorded command's validity, carried over: its deadline moves with its acquisition time
+/// by `shift_ns`; a command valid "forever" (deadline 0) gets one second.
+fn restamp_deadline(deadline_ns: u64, recorded_acquired_ns: u64, shift_ns: u64) -> u64 {
+    let acquired = recorded_acquired_ns.saturating_add(shift_ns);
+    if deadline_ns == 0 {
+        return acquired.saturating_add(1_000_000_000);
+    }
+    acquired.saturating_add(deadline_ns.saturating_sub(recorded_acquired_ns))
+}
+
+/// Restamps the deadline a command sample carries (`T` is any sample type).
+fn restamp<T: Sample>(sample: &mut T, shift_ns: u64) {
+    let acquired = sample.header().acquired_ns;
+    let any = sample as &mut dyn std::any::Any;
+    if let Some(command) = any.downcast_mut::<reckon_ipc_types::WheelSpeedCommand>() {
+        command.valid_until_ns = restamp_deadline(command.valid_until_ns, acquired, shift_ns);
+    } else if let Some(setpoint) = any.downcast_mut::<reckon_ipc_types::HeadingSetpoint>() {
+        setpoint.deadline_ns = restamp_deadline(setpoint.deadline_ns, acquired, shift_ns);
+    }
+}
+
 /// Publishes one recorded payload, restamped, on its topic.
 type Republish = Box<dyn FnMut(&[u8], u64) -> anyhow::Result<()>>;
 
@@ -164,7 +195,8 @@ impl TopicVisitor for MakePublisher<'_> {
     fn visit<T: Sample>(self, topic: &'static Topic) -> Self::Output {
         let mut publisher = TopicPublisher::<T>::new(self.0, topic)?;
         Ok(Box::new(move |payload, shift_ns| {
-            let sample: T = decode(payload, topic)?;
+            let mut sample: T = decode(payload, topic)?;
+            restamp(&mut sample, shift_ns);
             let acquired = sample.header().acquired_ns.saturating_add(shift_ns);
             publisher.publish(sample, acquired)?;
             Ok(())
@@ -177,17 +209,40 @@ fn publish(prefix: &Prefix, args: &ReplayArgs) -> anyhow::Result<()> {
         bail!("--rate {}: must be within (0, 100]", args.rate);
     }
     for name in &args.topic {
-        if registry::find(name).is_none() {
-            bail!("unknown topic {name:?} (see `reckon list`)");
+        match registry::find(name) {
+            None => bail!("unknown topic {name:?} (see `reckon list`)"),
+            Some(topic) if is_command(topic) && !args.include_commands => {
+                bail!("{name} commands the robot: add --include-commands to republish it")
+            }
+            Some(_) => {}
         }
     }
     let wanted = |topic: &Topic| {
+        if is_command(topic) && !args.include_commands {
+            return false;
+        }
         if args.topic.is_empty() {
             !NOT_REPUBLISHED.contains(&topic.name)
         } else {
             args.topic.iter().any(|t| t == topic.name)
         }
     };
+    let explicit_prefix = std::env::var_os("RECKON_PREFIX").is_some()
+        || std::env::args().any(|a| a == "--prefix" || a.starts_with("--prefix="));
+    let node = IpcNode::new(prefix, &format!("reckon-replay-{}", std::process::id()))?;
+    let daemon_runs =
+        reckon_kit::topic::TopicReader::<reckon_ipc_types::DaemonStatus>::open_existing(
+            &node,
+            registry::DAEMON_STATUS,
+            reckon_kit::topic::SubscriberOptions::LATEST,
+        )
+        .is_ok_and(|status| status.publisher_count() > 0);
+    if daemon_runs && !explicit_prefix {
+        bail!(
+            "a daemon runs under the default prefix {:?}: republishing there would mix a recording into a live stack; give --prefix (or RECKON_PREFIX) to mean it",
+            prefix.as_str()
+        );
+    }
     let mut messages: Vec<_> = read_messages(&args.files)?
         .into_iter()
         .filter(|(topic, _, _)| wanted(topic))
@@ -199,7 +254,6 @@ fn publish(prefix: &Prefix, args: &ReplayArgs) -> anyhow::Result<()> {
         bail!("nothing to republish in the recording");
     };
     let (first_ns, last_ns) = (first.1, last.1);
-    let node = IpcNode::new(prefix, &format!("reckon-replay-{}", std::process::id()))?;
     let mut publishers: std::collections::HashMap<&str, Republish> = Default::default();
     let stop = reckon_kit::signals::StopFlag::install()?;
     let start_ns = monotonic_ns();
@@ -242,4 +296,37 @@ fn publish(prefix: &Prefix, args: &ReplayArgs) -> anyhow::Result<()> {
     }
     println!("republished {} messages", messages.len());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn command_deadlines_move_with_the_replay_and_forever_becomes_one_second() {
+        // Recorded at 100 s, valid until 100.5 s; replayed 1000 s later.
+        let shift = 1_000_000_000_000;
+        assert_eq!(
+            restamp_deadline(100_500_000_000, 100_000_000_000, shift),
+            1_100_500_000_000
+        );
+        assert_eq!(
+            restamp_deadline(0, 100_000_000_000, shift),
+            1_101_000_000_000
+        );
+        // Already expired when recorded: expired when replayed.
+        assert_eq!(
+            restamp_deadline(90_000_000_000, 100_000_000_000, shift),
+            1_100_000_000_000
+        );
+        let mut command = reckon_ipc_types::WheelSpeedCommand {
+            valid_until_ns: 0,
+            ..Default::default()
+        };
+        command.header.acquired_ns = 5;
+        restamp(&mut command, 10);
+        assert_eq!(command.valid_until_ns, 1_000_000_015);
+        assert!(is_command(registry::WHEEL_SPEEDS) && is_command(registry::SETPOINT));
+        assert!(is_command(registry::SIM_FAULTS) && !is_command(registry::FUSED_POSE));
+    }
 }
