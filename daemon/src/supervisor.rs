@@ -175,6 +175,11 @@ pub struct Supervisor {
     status: TopicPublisher<DaemonStatus>,
     events: TopicPublisher<DaemonEvent>,
     wheels: TopicPublisher<WheelSpeedCommand>,
+    /// The latch at the motors (`daemon/safe_stop`); the topic admits this one publisher.
+    latch: TopicPublisher<reckon_ipc_types::SafeStop>,
+    /// Why the latch is set (the failed service).
+    latch_cause: String,
+    next_latch_ns: u64,
     safe_stop: bool,
     next_status_ns: u64,
     next_safe_stop_ns: u64,
@@ -193,6 +198,12 @@ impl Supervisor {
         let status = TopicPublisher::new(&node, registry::DAEMON_STATUS)?;
         let events = TopicPublisher::new(&node, registry::DAEMON_EVENTS)?;
         let wheels = TopicPublisher::new(&node, registry::WHEEL_SPEEDS)?;
+        let latch = TopicPublisher::new(&node, registry::SAFE_STOP).map_err(|error| {
+            anyhow::anyhow!(
+                "{error:#}: another process holds the safe-stop latch of prefix {:?} (only the daemon may publish it)",
+                options.prefix.as_str()
+            )
+        })?;
         let mut services = Vec::new();
         for (name, config) in &options.config.config.services {
             services.push(Service {
@@ -229,6 +240,9 @@ impl Supervisor {
             status,
             events,
             wheels,
+            latch,
+            latch_cause: String::new(),
+            next_latch_ns: 0,
             safe_stop: false,
             next_status_ns: 0,
             next_safe_stop_ns: 0,
@@ -538,6 +552,8 @@ impl Supervisor {
         match self.services[index].escalation {
             Escalation::SafeStop => {
                 self.safe_stop = true;
+                self.latch_cause = self.services[index].name.clone();
+                self.next_latch_ns = 0;
                 self.next_safe_stop_ns = 0;
                 self.event(event_kind::ESCALATED, log_level::FATAL, Some(index), (0, 0, 0), "safe stop: the robot is commanded to zero speed until an operator restarts the service");
                 self.publish_safe_stop(monotonic_ns());
@@ -554,6 +570,22 @@ impl Supervisor {
             }
             Escalation::None => {}
         }
+    }
+
+    /// The latch's state, at once when it changes and twice a second (a restarted serial driver
+    /// reads it from the history).
+    fn publish_latch(&mut self, now: u64) {
+        let sample = reckon_ipc_types::SafeStop {
+            latched: u8::from(self.safe_stop),
+            cause: FixedText::new(if self.safe_stop {
+                &self.latch_cause
+            } else {
+                ""
+            }),
+            ..Default::default()
+        };
+        let _ = self.latch.publish(sample, now);
+        self.next_latch_ns = now + 500 * MS;
     }
 
     fn publish_safe_stop(&mut self, now: u64) {
@@ -656,6 +688,9 @@ impl Supervisor {
         }
         if self.safe_stop && now >= self.next_safe_stop_ns {
             self.publish_safe_stop(now);
+        }
+        if now >= self.next_latch_ns {
+            self.publish_latch(now);
         }
         if now >= self.next_status_ns {
             self.publish_status(now);
@@ -781,6 +816,7 @@ impl Supervisor {
                 service.tracker.reset();
                 if self.safe_stop && service.escalation == Escalation::SafeStop {
                     self.safe_stop = false;
+                    self.next_latch_ns = 0;
                 }
                 let service = &mut self.services[index];
                 if service.process.is_some() {

@@ -100,6 +100,7 @@ fn every_schema_matches_its_struct() {
     assert_schema_matches::<DaemonStatus>();
     assert_schema_matches::<DaemonEvent>();
     assert_schema_matches::<SimFault>();
+    assert_schema_matches::<SafeStop>();
     assert_schema_matches::<ControlRequest>();
     assert_schema_matches::<ControlResponse>();
 }
@@ -118,7 +119,7 @@ fn sizes_and_alignments_are_pinned() {
             "Create2Sensors",
             size_of::<Create2Sensors>(),
             align_of::<Create2Sensors>(),
-            72,
+            80,
             8,
         ),
         (
@@ -186,6 +187,13 @@ fn sizes_and_alignments_are_pinned() {
             8,
         ),
         (
+            "SafeStop",
+            size_of::<SafeStop>(),
+            align_of::<SafeStop>(),
+            64,
+            8,
+        ),
+        (
             "ControlRequest",
             size_of::<ControlRequest>(),
             align_of::<ControlRequest>(),
@@ -238,6 +246,9 @@ fn field_offsets_are_pinned() {
             ("stasis", 69),
             ("light_bumper", 70),
             ("link_state", 71),
+            ("commands_ignored_latched", 72),
+            ("safe_stop_latched", 76),
+            ("reserved", 77),
         ]
     );
     assert_eq!(

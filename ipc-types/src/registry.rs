@@ -42,6 +42,7 @@ samples_with_header!(
     DaemonStatus,
     DaemonEvent,
     SimFault,
+    SafeStop,
     ControlRequest,
     ControlResponse,
 );
@@ -69,6 +70,8 @@ pub enum PayloadKind {
     DaemonEvent,
     /// [`SimFault`]
     SimFault,
+    /// [`SafeStop`]
+    SafeStop,
 }
 
 /// One topic: an iceoryx2 publish-subscribe service plus an event service of the same name.
@@ -202,6 +205,17 @@ pub const DAEMON_EVENTS: &Topic = &Topic {
     description: "supervision transitions, fault injections, data loss",
 };
 
+/// The safe-stop latch at the motors: the daemon is its only publisher.
+pub const SAFE_STOP: &Topic = &Topic {
+    name: "daemon/safe_stop",
+    kind: PayloadKind::SafeStop,
+    rate_hz: 2.0,
+    history_depth: 10,
+    max_publishers: 1,
+    publisher: "reckond",
+    description: "the safe-stop latch at the motors (latched, cause); one publisher, the daemon",
+};
+
 /// Every topic of the stack.
 pub const TOPICS: &[&Topic] = &[
     CREATE2_SENSORS,
@@ -215,6 +229,7 @@ pub const TOPICS: &[&Topic] = &[
     HEARTBEAT,
     DAEMON_STATUS,
     DAEMON_EVENTS,
+    SAFE_STOP,
 ];
 
 /// The request-response service of the daemon's control API.
@@ -247,6 +262,7 @@ pub fn visit<V: TopicVisitor>(topic: &'static Topic, visitor: V) -> V::Output {
         PayloadKind::DaemonStatus => visitor.visit::<DaemonStatus>(topic),
         PayloadKind::DaemonEvent => visitor.visit::<DaemonEvent>(topic),
         PayloadKind::SimFault => visitor.visit::<SimFault>(topic),
+        PayloadKind::SafeStop => visitor.visit::<SafeStop>(topic),
     }
 }
 

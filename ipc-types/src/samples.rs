@@ -129,6 +129,13 @@ wire_struct! {
         pub light_bumper: u8,
         /// State of the serial link, see [`link_state`].
         pub link_state: u8,
+        /// Wheel commands the serial driver ignored because the safe stop was latched (since
+        /// it started).
+        pub commands_ignored_latched: u32,
+        /// 1 while the serial driver holds the safe-stop latch (drives 0/0).
+        pub safe_stop_latched: u8,
+        /// Zero.
+        pub reserved: [u8; 3],
     }
     msg = "reckon_msgs/SampleHeader header
 uint64 good_frames
@@ -153,6 +160,9 @@ int8 battery_temperature_c
 uint8 stasis
 uint8 light_bumper
 uint8 link_state
+uint32 commands_ignored_latched
+uint8 safe_stop_latched
+uint8[3] reserved
 ";
 }
 
@@ -743,6 +753,30 @@ uint8 level
 uint8[6] reserved
 uint8[32] service
 uint8[128] message
+";
+}
+
+wire_struct! {
+    /// The safe-stop latch at the motors (`daemon/safe_stop`): published by the daemon alone
+    /// (the topic admits one publisher), latched when it escalates a failure to a safe stop,
+    /// cleared when the failed service is started again. While latched the serial driver
+    /// drives 0/0 and ignores every wheel command.
+    #[type_name("reckon.SafeStop")]
+    #[schema("reckon_msgs/msg/SafeStop")]
+    pub struct SafeStop {
+        /// Common header.
+        pub header: SampleHeader,
+        /// 1 while latched.
+        pub latched: u8,
+        /// Zero.
+        pub reserved: [u8; 7],
+        /// The service whose failure latched it; empty when not latched.
+        pub cause: ServiceNameText,
+    }
+    msg = "reckon_msgs/SampleHeader header
+uint8 latched
+uint8[7] reserved
+uint8[32] cause
 ";
 }
 

@@ -16,6 +16,9 @@ pub enum DriveReason {
     Expired,
     /// A wheel has dropped: stopped until the wheels are down and a new command arrives.
     WheelDrop,
+    /// The daemon's safe stop is latched: stopped, every command ignored until it is cleared
+    /// and a new command arrives.
+    Latched,
 }
 
 /// The dead-man timer and command arbitration.
@@ -24,6 +27,8 @@ pub struct DriveArbiter {
     dead_man_ns: u64,
     last: Option<(WheelSpeedCommand, u64)>,
     wheel_dropped: bool,
+    latched: bool,
+    ignored_latched: u32,
 }
 
 impl DriveArbiter {
@@ -33,12 +38,40 @@ impl DriveArbiter {
             dead_man_ns,
             last: None,
             wheel_dropped: false,
+            latched: false,
+            ignored_latched: 0,
         }
     }
 
-    /// A command arrived at `now_ns`.
+    /// A command arrived at `now_ns`. While the safe stop is latched it is ignored (and
+    /// counted when it asked the wheels to move).
     pub fn on_command(&mut self, command: &WheelSpeedCommand, now_ns: u64) {
+        if self.latched {
+            if command.left_mm_s != 0 || command.right_mm_s != 0 {
+                self.ignored_latched = self.ignored_latched.saturating_add(1);
+            }
+            return;
+        }
         self.last = Some((*command, now_ns));
+    }
+
+    /// The daemon's safe-stop latch. Latching forgets the last command, so after the latch is
+    /// cleared the robot stays stopped until a new command arrives.
+    pub fn on_latch(&mut self, latched: bool) {
+        if latched && !self.latched {
+            self.last = None;
+        }
+        self.latched = latched;
+    }
+
+    /// True while the safe stop is latched.
+    pub fn latched(&self) -> bool {
+        self.latched
+    }
+
+    /// Moving commands ignored while latched, since the driver started.
+    pub fn ignored_while_latched(&self) -> u32 {
+        self.ignored_latched
     }
 
     /// The robot reported its wheel-drop state. A drop forgets the last command, so the robot
@@ -52,6 +85,9 @@ impl DriveArbiter {
 
     /// The wheel speeds (left, right) to send at `now_ns`, and why.
     pub fn wheel_speeds(&self, now_ns: u64) -> (i16, i16, DriveReason) {
+        if self.latched {
+            return (0, 0, DriveReason::Latched);
+        }
         if self.wheel_dropped {
             return (0, 0, DriveReason::WheelDrop);
         }
@@ -97,6 +133,34 @@ mod tests {
     }
 
     const MS: u64 = 1_000_000;
+
+    #[test]
+    fn a_latched_safe_stop_ignores_and_counts_commands_until_cleared_and_commanded_anew() {
+        let mut arbiter = DriveArbiter::new(250 * MS);
+        arbiter.on_command(&command(200, 200, 0), 0);
+        assert_eq!(arbiter.wheel_speeds(MS).2, DriveReason::Commanded);
+        arbiter.on_latch(true);
+        assert_eq!(arbiter.wheel_speeds(2 * MS), (0, 0, DriveReason::Latched));
+        for i in 0..200u64 {
+            arbiter.on_command(&command(200, 200, 0), (3 + i) * MS);
+            assert_eq!(
+                arbiter.wheel_speeds((3 + i) * MS),
+                (0, 0, DriveReason::Latched)
+            );
+        }
+        // The daemon's own zero commands are not counted.
+        arbiter.on_command(&command(0, 0, 0), 300 * MS);
+        assert_eq!(arbiter.ignored_while_latched(), 200);
+        assert_eq!(arbiter.next_deadline_ns(), None);
+        // Cleared: still stopped until a new command arrives.
+        arbiter.on_latch(false);
+        assert_eq!(arbiter.wheel_speeds(301 * MS).2, DriveReason::NoCommand);
+        arbiter.on_command(&command(100, 100, 0), 302 * MS);
+        assert_eq!(
+            arbiter.wheel_speeds(303 * MS),
+            (100, 100, DriveReason::Commanded)
+        );
+    }
 
     #[test]
     fn stops_when_commands_stop_for_the_dead_man_timeout() {

@@ -21,7 +21,7 @@ use reckon_serial_driver::oi::{self, DRIVER_STREAM_IDS, StreamDecoder};
 use serialport::{ClearBuffer, SerialPort, TTYPort};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -73,6 +73,9 @@ struct Shared {
     link: AtomicU8,
     wheel_dropped: AtomicBool,
     stop: AtomicBool,
+    /// The safe-stop latch as the command thread holds it, and the commands it ignored.
+    latched: AtomicBool,
+    ignored_latched: AtomicU32,
 }
 
 impl Shared {
@@ -122,6 +125,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         link: AtomicU8::new(link_state::CONNECTING),
         wheel_dropped: AtomicBool::new(false),
         stop: AtomicBool::new(false),
+        latched: AtomicBool::new(false),
+        ignored_latched: AtomicU32::new(0),
     });
 
     let reader = {
@@ -144,6 +149,12 @@ fn run(args: Args) -> anyhow::Result<()> {
         registry::WHEEL_SPEEDS,
         SubscriberOptions::LATEST,
     )?;
+    // The daemon's safe-stop latch (its latest state comes from the history on connect).
+    let latch = TopicSubscriber::<reckon_ipc_types::SafeStop>::new(
+        &node,
+        registry::SAFE_STOP,
+        SubscriberOptions::LATEST,
+    )?;
     let mut heartbeat = HeartbeatPublisher::new(&node, "serial-driver")?;
     let dead_man_ns = config.dead_man_ms * 1_000_000;
     let mut arbiter = DriveArbiter::new(dead_man_ns);
@@ -160,6 +171,9 @@ fn run(args: Args) -> anyhow::Result<()> {
     let tick = waitset
         .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
         .map_err(|e| anyhow::anyhow!("attach tick: {e:?}"))?;
+    let latch_guard = waitset
+        .attach_notification(latch.listener())
+        .map_err(|e| anyhow::anyhow!("attach latch: {e:?}"))?;
     let mut failure: Option<anyhow::Error> = None;
 
     loop {
@@ -175,6 +189,27 @@ fn run(args: Args) -> anyhow::Result<()> {
         let result = waitset.wait_and_process_once_with_timeout(
             |id| {
                 let now = reckon_kit::monotonic_ns();
+                // The latch first: a command that arrives with it is already ignored.
+                if id.has_event_from(&latch_guard) || id.has_event_from(&tick) {
+                    let drained = latch.drain(|sample| {
+                        let latched = sample.latched == 1;
+                        if latched != arbiter.latched() {
+                            if latched {
+                                tracing::warn!(
+                                    "safe stop latched by the daemon ({} failed): wheels stopped, commands ignored",
+                                    sample.cause.as_str()
+                                );
+                            } else {
+                                tracing::info!("safe stop cleared by the daemon");
+                            }
+                        }
+                        arbiter.on_latch(latched);
+                    });
+                    if let Err(error) = drained {
+                        failure = Some(error);
+                        return CallbackProgression::Stop;
+                    }
+                }
                 if id.has_event_from(&command_guard) {
                     if let Err(error) = commands.drain(|command| arbiter.on_command(command, now)) {
                         failure = Some(error);
@@ -201,6 +236,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         let now = reckon_kit::monotonic_ns();
         arbiter.on_wheel_drop(shared.wheel_dropped.load(Ordering::Relaxed));
         let (left, right, reason) = arbiter.wheel_speeds(now);
+        shared.latched.store(arbiter.latched(), Ordering::Relaxed);
+        shared
+            .ignored_latched
+            .store(arbiter.ignored_while_latched(), Ordering::Relaxed);
         if reason != last_reason {
             match reason {
                 DriveReason::DeadMan => tracing::warn!(
@@ -211,6 +250,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     tracing::info!("wheel command expired: stopping the wheels")
                 }
                 DriveReason::WheelDrop => tracing::warn!("wheel drop: wheels stopped"),
+                DriveReason::Latched => {}
                 _ => {}
             }
             last_reason = reason;
@@ -412,6 +452,9 @@ fn reader_thread(
                     for frame in &mut ready[..ready_count] {
                         frame.good_frames = good;
                         frame.bad_frames = bad;
+                        frame.safe_stop_latched = u8::from(shared.latched.load(Ordering::Relaxed));
+                        frame.commands_ignored_latched =
+                            shared.ignored_latched.load(Ordering::Relaxed);
                         sensors.publish(*frame, acquired_ns)?;
                     }
                     if ready_count > 0 {

@@ -8,7 +8,7 @@ use reckon_ipc_types::{
 };
 use reckon_kit::cli::f64_in;
 use reckon_kit::topic::SubscriberOptions;
-use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber};
+use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber, monotonic_ns};
 use reckond::control::ControlClient;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -375,8 +375,17 @@ pub fn status(prefix: &Prefix, args: &StatusArgs) -> anyhow::Result<()> {
     }
     let node = IpcNode::new(prefix, &format!("reckon-status-{}", std::process::id()))?;
     let status = latest_status(&node)?;
+    let latch = safe_stop_state(&node);
     if args.json {
-        println!("{}", status_json(&status));
+        let mut json = status_json(&status);
+        if let Some((latched, cause, ignored)) = &latch {
+            json["safe_stop"] = serde_json::json!({
+                "latched": latched,
+                "cause": cause,
+                "commands_ignored": ignored,
+            });
+        }
+        println!("{json}");
         return Ok(());
     }
     println!(
@@ -385,7 +394,50 @@ pub fn status(prefix: &Prefix, args: &StatusArgs) -> anyhow::Result<()> {
         prefix.as_str()
     );
     print_status_table(&status);
+    if let Some((latched, cause, ignored)) = latch {
+        if latched {
+            println!(
+                "SAFE STOP latched ({cause} failed): the wheels are stopped; {ignored} wheel commands ignored. `reckon start {cause}` clears it."
+            );
+        } else if ignored > 0 {
+            println!("safe stop: not latched ({ignored} wheel commands were ignored while it was)");
+        }
+    }
     Ok(())
+}
+
+/// The safe-stop latch as the daemon publishes it and the serial driver holds it: (latched,
+/// cause, moving wheel commands the driver ignored), when the stack publishes them.
+pub fn safe_stop_state(node: &IpcNode) -> Option<(bool, String, u32)> {
+    use reckon_kit::topic::TopicReader;
+    let latch = TopicReader::<reckon_ipc_types::SafeStop>::open_existing(
+        node,
+        registry::SAFE_STOP,
+        SubscriberOptions::LATEST,
+    )
+    .ok()?;
+    let sensors = TopicReader::<reckon_ipc_types::Create2Sensors>::open_existing(
+        node,
+        registry::CREATE2_SENSORS,
+        SubscriberOptions::LATEST,
+    )
+    .ok();
+    // The history arrives shortly after connecting.
+    let deadline = monotonic_ns() + 300_000_000;
+    let mut state = None;
+    let mut ignored = None;
+    while monotonic_ns() < deadline && (state.is_none() || (sensors.is_some() && ignored.is_none()))
+    {
+        if let Ok(Some(sample)) = latch.latest() {
+            state = Some((sample.latched == 1, sample.cause.as_str().to_string()));
+        }
+        if let Some(Ok(Some(sample))) = sensors.as_ref().map(|s| s.latest()) {
+            ignored = Some(sample.commands_ignored_latched);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let (latched, cause) = state?;
+    Some((latched, cause, ignored.unwrap_or(0)))
 }
 
 /// The status as one JSON object.

@@ -309,6 +309,17 @@ impl Top {
                     sensors.good_frames,
                     sensors.bad_frames
                 ));
+                if sensors.safe_stop_latched == 1 || sensors.commands_ignored_latched > 0 {
+                    lines.push(format!(
+                        "safe stop  {}  {} wheel commands ignored",
+                        if sensors.safe_stop_latched == 1 {
+                            "LATCHED: wheels stopped"
+                        } else {
+                            "cleared"
+                        },
+                        sensors.commands_ignored_latched
+                    ));
+                }
             }
             None => lines.push("robot  (no create2/sensors)".into()),
         }
