@@ -244,7 +244,7 @@ pub fn report() -> (String, bool) {
     ];
     let mut all_met = true;
     for (index, (speed, seconds)) in TABLE_1.iter().enumerate() {
-        let r = run(index, &PAPER_LIKE);
+        let r = run(index, &SYSTEMATIC);
         let pct = |e: f64| 100.0 * e / r.actual_m;
         let met = pct(r.final_error_m[2]) <= 1.0 && r.heading_rms_deg[2] <= 3.0;
         all_met &= met;

@@ -187,7 +187,8 @@ Machine: {}. These machines are shared and noisy: figures vary between runs; tes
 ## Estimator accuracy: the paper's Table I runs\n\n\
 `reckon-bench accuracy`: the simulator's physics and noise and the estimator core in one process, offline \
 and deterministic (seeded; the seven runs take ~25 ms). Open-loop straight runs at the Table I speeds and \
-times; conditions: wheel diameters ×1.003 / ×0.997 (the paper's drift), 2 % wheel speed noise, 0.3 % slip, \
+times; conditions: wheel diameters ×1.003 / ×0.997 (the paper's drift), an effective wheelbase 3 % wide and a carpet \
+pushing 1 mm per metre sideways (the EKF learns the first two online), 2 % wheel speed noise, 0.3 % slip, \
 speed quantised in 28.5 mm/s steps (why actual > theoretical, as in the paper's Table II), Table III-like \
 encoder glitches on 2 % of readings per wheel (40–600 counts, 30 % persistent), a 75 Hz compass with 2° \
 noise and two EMI disturbances: 6 s of +30° with |B| +25 % (the field check) and 2.5 s of −20° with |B| +5 % \
