@@ -341,8 +341,8 @@ impl Ekf {
         self.holding_off = true;
     }
 
-    /// Keeps E_d and E_b within their ranges.
-    fn bound_calibration(&mut self) {
+    /// Keeps E_d and E_b within their ranges (a non-finite value becomes nominal).
+    pub fn bound_calibration(&mut self) {
         for (index, (low, high)) in [
             (DIAMETER_RATIO, DIAMETER_RATIO_RANGE),
             (WHEELBASE_SCALE, WHEELBASE_SCALE_RANGE),

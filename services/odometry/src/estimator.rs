@@ -583,6 +583,7 @@ impl Checkpoint {
             outliers_in_row: 0,
             holding_off: false,
         };
+        estimator.ekf.bound_calibration();
         estimator.fused_odometer_m = f64::from_bits(take());
         let pairs: [u64; 4] = [take(), take(), take(), take()];
         estimator.counters = Counters {
