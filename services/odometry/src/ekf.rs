@@ -8,7 +8,7 @@
 
 use crate::kinematics::{Calibration, arc_step, wrap_angle};
 use nalgebra::{Matrix1, SMatrix, SVector};
-use reckon_ipc_types::constants::{DIAMETER_RATIO_RANGE, MM_PER_COUNT, WHEELBASE_SCALE_RANGE};
+use reckon_ipc_types::constants::MM_PER_COUNT;
 
 /// Number of states: x, y, θ, E_d, E_b.
 pub const STATES: usize = 5;
@@ -343,17 +343,9 @@ impl Ekf {
 
     /// Keeps E_d and E_b within their ranges (a non-finite value becomes nominal).
     pub fn bound_calibration(&mut self) {
-        for (index, (low, high)) in [
-            (DIAMETER_RATIO, DIAMETER_RATIO_RANGE),
-            (WHEELBASE_SCALE, WHEELBASE_SCALE_RANGE),
-        ] {
-            let value = self.state[index];
-            self.state[index] = if value.is_finite() {
-                value.clamp(low, high)
-            } else {
-                1.0
-            };
-        }
+        let bounded = self.calibration().bounded();
+        self.state[DIAMETER_RATIO] = bounded.diameter_ratio;
+        self.state[WHEELBASE_SCALE] = bounded.wheelbase_scale;
     }
 }
 

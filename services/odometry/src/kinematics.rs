@@ -66,12 +66,6 @@ impl Calibration {
     }
 }
 
-/// Centre distance [mm] and heading change [rad] of wheel travels `left_mm`, `right_mm` on the
-/// nominal robot: ds = (ΔL + ΔR)/2, Δθ = (ΔR − ΔL)/b.
-pub fn wheel_motion(left_mm: f64, right_mm: f64) -> (f64, f64) {
-    Calibration::NOMINAL.motion(left_mm, right_mm)
-}
-
 /// Moves (x, y, θ) [m, m, rad] by `ds_mm` along an arc that turns by `dtheta_rad`.
 pub fn arc_step(
     x_m: f64,
