@@ -39,7 +39,7 @@ pub enum Escalation {
 pub struct ServiceConfig {
     /// Program: a reckon binary name (looked up next to the daemon first), or a path.
     pub command: String,
-    /// Arguments; `{prefix}`, `{run_dir}`, `{config}` (this file's path) and `{robot_id}` are
+    /// Arguments; `{prefix}`, `{run_dir}`, `{state_dir}`, `{logs_dir}`, `{config}` (this file's path) and `{robot_id}` are
     /// replaced.
     #[serde(default)]
     pub args: Vec<String>,
@@ -136,8 +136,9 @@ pub struct DaemonConfig {
     #[serde(default)]
     pub allow_fault_injection: bool,
     /// Where the daemon writes its log; relative paths are relative to the config file.
-    #[serde(default = "default_log_dir")]
-    pub log_dir: PathBuf,
+    /// Default: the logs dir (`$LOGS_DIRECTORY`, else the stack's private runtime dir).
+    #[serde(default)]
+    pub log_dir: Option<PathBuf>,
     /// Services by name.
     pub services: BTreeMap<String, ServiceConfig>,
     /// Settings of the serial driver, read by it when started with `--config {config}`.
@@ -154,10 +155,6 @@ pub struct DaemonConfig {
     /// Settings of the estimator (`--config {config}`); `reckon calibrate odometry` writes
     /// `[odometry.calibration]`.
     pub odometry: Option<toml::Table>,
-}
-
-fn default_log_dir() -> PathBuf {
-    PathBuf::from("log")
 }
 
 /// Services whose failure leaves the robot uncontrolled: they escalate to a safe stop.

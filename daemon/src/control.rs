@@ -13,6 +13,118 @@ use reckon_ipc_types::{ControlRequest, ControlResponse, FixedText};
 use reckon_kit::{Ipc, IpcNode};
 use std::time::{Duration, Instant};
 
+/// Longest hang a fault injection may ask for [ms] (10 min).
+pub const MAX_HANG_MS: u32 = 600_000;
+
+/// What a control request asks, checked against the services and the policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControlCommand {
+    /// How many services there are.
+    Status,
+    /// Stop everything and exit.
+    Shutdown,
+    /// Start (or restart) service `service` (an index into the daemon's list).
+    Start { service: usize, restart: bool },
+    /// Stop it.
+    Stop { service: usize },
+    /// Fault injection: send it `signal`.
+    Kill {
+        service: usize,
+        signal: nix::sys::signal::Signal,
+    },
+    /// Fault injection: SIGSTOP it for `duration_ms`.
+    Hang { service: usize, duration_ms: u32 },
+}
+
+/// Why a control request is refused.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ControlRefusal {
+    /// No service of that name.
+    UnknownService { name: String, known: Vec<String> },
+    /// A kill or hang under a configuration without `allow_fault_injection`.
+    FaultInjectionOff { service: usize },
+    /// A hang outside 1..=[`MAX_HANG_MS`].
+    HangDuration(u32),
+    /// A signal number Linux does not have.
+    UnknownSignal(i32),
+    /// An operation code that is not one of [`reckon_ipc_types::control_operation`].
+    UnknownOperation(u8),
+}
+
+impl ControlRefusal {
+    /// The one-line answer; `config` names the configuration for a refused fault injection.
+    pub fn message(&self, config: &std::path::Path) -> String {
+        match self {
+            Self::UnknownService { name, known } => {
+                format!("unknown service {name:?}; known: {}", known.join(", "))
+            }
+            Self::FaultInjectionOff { .. } => format!(
+                "fault injection is off in {}: set allow_fault_injection = true to kill or hang services (stop, start and restart work)",
+                config.display()
+            ),
+            Self::HangDuration(ms) => format!("a hang lasts 1 to {MAX_HANG_MS} ms, not {ms}"),
+            Self::UnknownSignal(signal) => format!("unknown signal {signal}"),
+            Self::UnknownOperation(op) => format!("unknown operation {op}"),
+        }
+    }
+}
+
+/// Decodes `request` for a daemon running `services` (by name): pure, total (every byte
+/// pattern gives a command or a refusal).
+pub fn decode_request(
+    request: &ControlRequest,
+    services: &[&str],
+    allow_fault_injection: bool,
+) -> Result<ControlCommand, ControlRefusal> {
+    use reckon_ipc_types::control_operation as op;
+    match request.operation {
+        op::STATUS => return Ok(ControlCommand::Status),
+        op::SHUTDOWN => return Ok(ControlCommand::Shutdown),
+        op::START | op::RESTART | op::STOP | op::KILL | op::HANG => {}
+        other => {
+            // An unknown service is named first, as before the operation was checked.
+            let name = request.service.as_str();
+            if !services.contains(&name) {
+                return Err(unknown(name, services));
+            }
+            return Err(ControlRefusal::UnknownOperation(other));
+        }
+    }
+    let name = request.service.as_str();
+    let Some(service) = services.iter().position(|s| *s == name) else {
+        return Err(unknown(name, services));
+    };
+    match request.operation {
+        op::START => Ok(ControlCommand::Start {
+            service,
+            restart: false,
+        }),
+        op::RESTART => Ok(ControlCommand::Start {
+            service,
+            restart: true,
+        }),
+        op::STOP => Ok(ControlCommand::Stop { service }),
+        _ if !allow_fault_injection => Err(ControlRefusal::FaultInjectionOff { service }),
+        op::HANG if !(1..=MAX_HANG_MS).contains(&request.duration_ms) => {
+            Err(ControlRefusal::HangDuration(request.duration_ms))
+        }
+        op::HANG => Ok(ControlCommand::Hang {
+            service,
+            duration_ms: request.duration_ms,
+        }),
+        _ => nix::sys::signal::Signal::try_from(request.signal)
+            .map(|signal| ControlCommand::Kill { service, signal })
+            .map_err(|_| ControlRefusal::UnknownSignal(request.signal)),
+    }
+}
+
+fn unknown(name: &str, services: &[&str]) -> ControlRefusal {
+    ControlRefusal::UnknownService {
+        name: name.to_string(),
+        known: services.iter().map(|s| s.to_string()).collect(),
+    }
+}
+
 /// The event that wakes a client when the daemon answered.
 pub const REPLY_EVENT: &str = "daemon/control_reply";
 
@@ -223,5 +335,66 @@ impl ControlClient {
                 .reply
                 .timed_wait(|_| {}, left.min(Duration::from_millis(100)));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use reckon_ipc_types::control_operation as op;
+
+    fn request(operation: u8, service: &str, signal: i32, duration_ms: u32) -> ControlRequest {
+        ControlRequest {
+            operation,
+            service: FixedText::new(service),
+            signal,
+            duration_ms,
+            ..ControlRequest::default()
+        }
+    }
+
+    #[test]
+    fn requests_decode_to_commands_or_refusals() {
+        let services = ["simulator", "odometry"];
+        let decode = |r: &ControlRequest, allow| decode_request(r, &services, allow);
+        assert_eq!(
+            decode(&request(op::STATUS, "", 0, 0), false),
+            Ok(ControlCommand::Status)
+        );
+        assert_eq!(
+            decode(&request(op::RESTART, "odometry", 0, 0), false),
+            Ok(ControlCommand::Start {
+                service: 1,
+                restart: true
+            })
+        );
+        assert!(matches!(
+            decode(&request(op::STOP, "ghost", 0, 0), true),
+            Err(ControlRefusal::UnknownService { .. })
+        ));
+        // Fault injection only where the configuration allows it.
+        assert_eq!(
+            decode(&request(op::KILL, "odometry", 9, 0), false),
+            Err(ControlRefusal::FaultInjectionOff { service: 1 })
+        );
+        assert_eq!(
+            decode(&request(op::KILL, "odometry", 9, 0), true),
+            Ok(ControlCommand::Kill {
+                service: 1,
+                signal: nix::sys::signal::Signal::SIGKILL
+            })
+        );
+        assert_eq!(
+            decode(&request(op::KILL, "odometry", 12345, 0), true),
+            Err(ControlRefusal::UnknownSignal(12345))
+        );
+        assert_eq!(
+            decode(&request(op::HANG, "odometry", 0, u32::MAX), true),
+            Err(ControlRefusal::HangDuration(u32::MAX))
+        );
+        assert_eq!(
+            decode(&request(200, "odometry", 0, 0), true),
+            Err(ControlRefusal::UnknownOperation(200))
+        );
     }
 }

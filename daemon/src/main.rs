@@ -1,6 +1,5 @@
 //! `reckond`: runs the reckon stack in the foreground and supervises it.
 
-use anyhow::Context;
 use clap::Parser;
 use reckon_kit::CommonArgs;
 use reckond::supervisor::{ChildSignals, LogSink, Options, SdNotify, Supervisor};
@@ -32,6 +31,7 @@ struct Args {
 }
 
 fn main() {
+    reckon_kit::paths::restrict_umask();
     reckon_kit::build_info::answer_query();
     // SIGCHLD must be blocked before any thread exists, so only the signalfd receives it.
     let child_signals = match ChildSignals::new() {
@@ -97,58 +97,86 @@ fn run(
         (Some(prefix), false) => reckon_kit::Prefix::new(prefix)?,
         _ => args.common.prefix()?,
     };
-    let run_dir = PathBuf::from(format!("/tmp/reckon-{}", prefix.as_str()));
-    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    // Private directories (see reckon_kit::paths): refused, with the owner named, when someone
+    // else made them first.
+    let run_dir = reckon_kit::paths::runtime_dir(&prefix);
+    reckon_kit::paths::ensure_private_dir(&run_dir, false)?;
+    let state_dir = reckon_kit::paths::state_dir(&prefix);
+    let logs_dir = reckon_kit::paths::logs_dir(&prefix);
+    for dir in [&state_dir, &logs_dir] {
+        if dir != &run_dir {
+            reckon_kit::paths::ensure_private_dir(dir, true)?;
+        }
+    }
     let _lock = lock(&run_dir, prefix.as_str())?;
+    // Holding the lock, no stack of this prefix runs: a damaged or foreign management segment
+    // would make node creation hang.
+    for removed in reckon_kit::node::check_management_segments(&prefix)? {
+        tracing::warn!("removed the management segment {removed}");
+    }
     let base = config
         .path
         .parent()
         .filter(|p| !p.as_os_str().is_empty() && p.exists())
         .map(Path::to_path_buf)
         .unwrap_or_else(|| PathBuf::from("."));
-    let log_dir = if config.config.log_dir.is_absolute() {
-        config.config.log_dir.clone()
-    } else {
-        base.join(&config.config.log_dir)
+    let log_dir = match &config.config.log_dir {
+        Some(dir) if dir.is_absolute() => dir.clone(),
+        Some(dir) => base.join(dir),
+        None => logs_dir.clone(),
     };
     let log = LogSink::open(&log_dir.join(format!("reckond-{}.log", prefix.as_str())));
-    let config_file = if config.path.is_file() {
-        std::fs::canonicalize(&config.path).unwrap_or_else(|_| config.path.clone())
+    let (base_path, base_text) = if config.path.is_file() {
+        let path = std::fs::canonicalize(&config.path).unwrap_or_else(|_| config.path.clone());
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
+        (path, text)
     } else {
         // The embedded configuration: services given `--config {config}` read this copy.
         let copy = run_dir.join("embedded-sim.toml");
-        std::fs::write(&copy, reckond::config::EMBEDDED_SIM_CONFIG)
-            .with_context(|| format!("writing {}", copy.display()))?;
-        copy
+        reckon_kit::paths::write_atomic(&copy, reckond::config::EMBEDDED_SIM_CONFIG.as_bytes())?;
+        (copy, reckond::config::EMBEDDED_SIM_CONFIG.to_string())
     };
+    // The calibration override of `reckon calibrate`, merged over the file.
+    let config_source =
+        reckond::overlay::ConfigSource::new(base_path, base_text, &state_dir, &run_dir)
+            .map_err(anyhow::Error::msg)?;
+    if config_source.merged_text().is_some() {
+        tracing::info!(
+            "calibration override {} merged: services read {}",
+            config_source.override_path().display(),
+            config_source.path().display()
+        );
+    }
     let bin_dir = std::env::current_exe()?
         .parent()
         .map(Path::to_path_buf)
         .unwrap_or_default();
     let options = Options {
         config,
-        prefix,
+        prefix: prefix.clone(),
         bin_dir,
         run_dir,
-        config_file,
+        state_dir,
+        logs_dir,
+        config_source,
         robot_id,
         enable: args.enable,
         log,
         notify: SdNotify::from_env(),
     };
-    Supervisor::new(options)?.run(child_signals)
+    let result = Supervisor::new(options)?.run(child_signals);
+    // The supervisor's node is gone; with no node of the prefix left, neither is its segment.
+    for removed in reckon_kit::node::remove_unused_management_segments(&prefix) {
+        tracing::debug!("removed {}", removed.display());
+    }
+    result
 }
 
 /// One daemon per prefix: an exclusive lock on `run_dir/reckond.lock` holding the pid.
 fn lock(run_dir: &Path, prefix: &str) -> anyhow::Result<nix::fcntl::Flock<std::fs::File>> {
     let path = run_dir.join("reckond.lock");
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .read(true)
-        .write(true)
-        .open(&path)
-        .with_context(|| format!("opening {}", path.display()))?;
+    let file = reckon_kit::paths::open_rw(&path)?;
     match nix::fcntl::Flock::lock(file, nix::fcntl::FlockArg::LockExclusiveNonblock) {
         Ok(mut locked) => {
             locked.set_len(0)?;

@@ -3,7 +3,7 @@
 //! publishes status and events. Everything wakes on a WaitSet: no polling.
 
 use crate::config::{Escalation, ServiceConfig, Validated};
-use crate::control::ControlServer;
+use crate::control::{ControlCommand, ControlRefusal, ControlServer};
 use crate::policy::{Decision, ExitKind, RestartTracker};
 use iceoryx2::prelude::*;
 use nix::sys::signal::{SigSet, Signal};
@@ -11,8 +11,7 @@ use nix::sys::signalfd::{SfdFlags, SignalFd};
 use nix::unistd::Pid;
 use reckon_ipc_types::{
     ControlRequest, ControlResponse, DaemonEvent, DaemonStatus, FixedText, Heartbeat,
-    ServiceStatusRow, WheelSpeedCommand, control_operation, event_kind, log_level, registry,
-    service_state,
+    ServiceStatusRow, WheelSpeedCommand, event_kind, log_level, registry, service_state,
 };
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber, monotonic_ns};
@@ -42,13 +41,7 @@ impl LogSink {
             .map(std::fs::create_dir_all)
             .transpose()
             .ok()
-            .and_then(|_| {
-                std::fs::OpenOptions::new()
-                    .create(true)
-                    .append(true)
-                    .open(path)
-                    .ok()
-            });
+            .and_then(|_| reckon_kit::paths::open_append(path).ok());
         if file.is_none() {
             tracing::error!(
                 "cannot write the log file {}; logging to stderr only",
@@ -142,9 +135,6 @@ struct Service {
     resume_at_ns: Option<u64>,
 }
 
-/// The longest `reckon fault hang` the control API takes [ms].
-pub const MAX_HANG_MS: u32 = 600_000;
-
 /// Everything the daemon runs with.
 pub struct Options {
     /// The validated configuration.
@@ -153,10 +143,14 @@ pub struct Options {
     pub prefix: Prefix,
     /// Where reckon binaries are looked up first.
     pub bin_dir: PathBuf,
-    /// `{run_dir}` of the configuration (pty links, locks).
+    /// `{run_dir}` of the configuration (pty links, locks): private, see `reckon_kit::paths`.
     pub run_dir: PathBuf,
+    /// `{state_dir}`: checkpoints and calibration overrides (`$STATE_DIRECTORY` or the run dir).
+    pub state_dir: PathBuf,
+    /// `{logs_dir}`: the recordings (`$LOGS_DIRECTORY` or the run dir).
+    pub logs_dir: PathBuf,
     /// `{config}`: the configuration file (the embedded one is written into `run_dir`).
-    pub config_file: PathBuf,
+    pub config_source: crate::overlay::ConfigSource,
     /// `{robot_id}`: the robot's id on the network.
     pub robot_id: String,
     /// Services to start although the configuration has `enabled = false`.
@@ -309,11 +303,19 @@ impl Supervisor {
     fn expand(&self, text: &str) -> String {
         text.replace("{prefix}", self.options.prefix.as_str())
             .replace("{run_dir}", &self.options.run_dir.display().to_string())
-            .replace("{config}", &self.options.config_file.display().to_string())
+            .replace("{state_dir}", &self.options.state_dir.display().to_string())
+            .replace("{logs_dir}", &self.options.logs_dir.display().to_string())
+            .replace(
+                "{config}",
+                &self.options.config_source.path().display().to_string(),
+            )
             .replace("{robot_id}", &self.options.robot_id)
     }
 
     fn spawn(&mut self, index: usize) {
+        if let Some(line) = self.options.config_source.refresh() {
+            self.options.log.line("reckond", &line);
+        }
         let now = monotonic_ns();
         let generation = self.next_generation;
         self.next_generation = self.next_generation.wrapping_add(1).max(1);
@@ -325,6 +327,10 @@ impl Supervisor {
             .args(&args)
             .envs(&service.config.env)
             .env("RECKON_PREFIX", self.options.prefix.as_str())
+            // The services' defaults and iceoryx2 root folder are then the daemon's own.
+            .env(reckon_kit::paths::RUN_DIR_ENV, &self.options.run_dir)
+            .env("STATE_DIRECTORY", &self.options.state_dir)
+            .env("LOGS_DIRECTORY", &self.options.logs_dir)
             .env("RECKON_ROBOT_ID", &self.options.robot_id)
             .env("RECKON_SERVICE", &service.name)
             .env("RECKON_RESTART", service.restarts.to_string())
@@ -750,68 +756,55 @@ impl Supervisor {
             message: FixedText::new(&message),
             ..ControlResponse::default()
         };
-        let name = request.service.as_str();
-        if request.operation == control_operation::STATUS {
-            return reply(true, format!("{} services", self.services.len()));
-        }
-        if request.operation == control_operation::SHUTDOWN {
-            self.event(
-                event_kind::COMMAND,
-                log_level::INFO,
-                None,
-                (0, 0, 0),
-                "shutdown requested",
-            );
-            self.shutdown = true;
-            return reply(true, "shutting down".into());
-        }
-        let Some(index) = self.services.iter().position(|s| s.name == name) else {
-            let known: Vec<&str> = self.services.iter().map(|s| s.name.as_str()).collect();
-            return reply(
-                false,
-                format!("unknown service {name:?}; known: {}", known.join(", ")),
-            );
+        let names: Vec<&str> = self.services.iter().map(|s| s.name.as_str()).collect();
+        let command = match crate::control::decode_request(
+            request,
+            &names,
+            self.options.config.config.allow_fault_injection,
+        ) {
+            Ok(command) => command,
+            Err(refusal) => {
+                if let ControlRefusal::FaultInjectionOff { service } = refusal {
+                    let pid = self.services[service].process.as_ref().map_or(0, |p| p.pid);
+                    self.event(
+                        event_kind::COMMAND,
+                        log_level::WARNING,
+                        Some(service),
+                        (pid, request.signal, 0),
+                        "fault injection refused (allow_fault_injection is off)",
+                    );
+                }
+                return reply(false, refusal.message(&self.options.config.path));
+            }
         };
+        let index = match command {
+            ControlCommand::Status => {
+                return reply(true, format!("{} services", self.services.len()));
+            }
+            ControlCommand::Shutdown => {
+                self.event(
+                    event_kind::COMMAND,
+                    log_level::INFO,
+                    None,
+                    (0, 0, 0),
+                    "shutdown requested",
+                );
+                self.shutdown = true;
+                return reply(true, "shutting down".into());
+            }
+            ControlCommand::Start { service, .. }
+            | ControlCommand::Stop { service }
+            | ControlCommand::Kill { service, .. }
+            | ControlCommand::Hang { service, .. } => service,
+        };
+        let name = self.services[index].name.clone();
         let pid = self.services[index]
             .process
             .as_ref()
             .map(|p| p.pid)
             .unwrap_or(0);
-        if matches!(
-            request.operation,
-            control_operation::KILL | control_operation::HANG
-        ) {
-            if !self.options.config.config.allow_fault_injection {
-                self.event(
-                    event_kind::COMMAND,
-                    log_level::WARNING,
-                    Some(index),
-                    (pid, request.signal, 0),
-                    "fault injection refused (allow_fault_injection is off)",
-                );
-                return reply(
-                    false,
-                    format!(
-                        "fault injection is off in {}: set allow_fault_injection = true to kill or hang services (stop, start and restart work)",
-                        self.options.config.path.display()
-                    ),
-                );
-            }
-            if request.operation == control_operation::HANG
-                && !(1..=MAX_HANG_MS).contains(&request.duration_ms)
-            {
-                return reply(
-                    false,
-                    format!(
-                        "a hang lasts 1 to {MAX_HANG_MS} ms, not {}",
-                        request.duration_ms
-                    ),
-                );
-            }
-        }
-        match request.operation {
-            control_operation::START | control_operation::RESTART => {
-                let restart = request.operation == control_operation::RESTART;
+        match command {
+            ControlCommand::Start { restart, .. } => {
                 let service = &mut self.services[index];
                 service.tracker.reset();
                 if self.safe_stop && service.escalation == Escalation::SafeStop {
@@ -852,7 +845,7 @@ impl Supervisor {
                     ),
                 )
             }
-            control_operation::STOP => {
+            ControlCommand::Stop { .. } => {
                 let service = &mut self.services[index];
                 service.want_running = false;
                 if service.process.is_none() {
@@ -871,10 +864,7 @@ impl Supervisor {
                 );
                 reply(true, format!("{name}: stopping"))
             }
-            control_operation::KILL => {
-                let Ok(signal) = Signal::try_from(request.signal) else {
-                    return reply(false, format!("unknown signal {}", request.signal));
-                };
+            ControlCommand::Kill { signal, .. } => {
                 if pid == 0 {
                     return reply(false, format!("{name} is not running"));
                 }
@@ -888,25 +878,25 @@ impl Supervisor {
                 );
                 reply(sent, format!("{name}: {signal} sent to pid {pid}"))
             }
-            control_operation::HANG => {
+            ControlCommand::Hang { duration_ms, .. } => {
                 if pid == 0 {
                     return reply(false, format!("{name} is not running"));
                 }
                 self.signal_group(index, Signal::SIGSTOP);
-                self.services[index].resume_at_ns = Some(now + u64::from(request.duration_ms) * MS);
+                self.services[index].resume_at_ns = Some(now + u64::from(duration_ms) * MS);
                 self.event(
                     event_kind::FAULT_INJECTED,
                     log_level::WARNING,
                     Some(index),
-                    (pid, 19, u64::from(request.duration_ms)),
-                    &format!("fault: SIGSTOP for {} ms", request.duration_ms),
+                    (pid, 19, u64::from(duration_ms)),
+                    &format!("fault: SIGSTOP for {} ms", duration_ms),
                 );
                 reply(
                     true,
-                    format!("{name}: stopped (SIGSTOP) for {} ms", request.duration_ms),
+                    format!("{name}: stopped (SIGSTOP) for {} ms", duration_ms),
                 )
             }
-            other => reply(false, format!("unknown operation {other}")),
+            ControlCommand::Status | ControlCommand::Shutdown => reply(true, String::new()),
         }
     }
 

@@ -58,13 +58,15 @@ impl Harness {
     /// A harness named after the test; the watchdog ends the whole test process after
     /// `watchdog` so a hang fails instead of blocking CI.
     pub fn new(test_name: &str, watchdog: Duration) -> Self {
-        // A number per harness keeps one test's prefix from being the start of another's
-        // ("rt1_swarm_" would be the start of "rt1_swarm_freeze_", and its cleanup of
-        // `<prefix>*` would remove the other test's memory).
+        // The test process's pid (hex) and a number per harness: no prefix is the start of
+        // another's (the first '_' ends both numbers), so a cleanup of `<prefix>*` never
+        // removes another test's memory. Short, because iceoryx2 puts the prefix into socket
+        // paths under the run dir, which holds it too (`reckon_kit::paths::iceoryx2_root`);
+        // robots of `reckon up --robots` add their names to it.
         static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(1);
         let number = NEXT.fetch_add(1, Ordering::Relaxed);
-        let prefix = format!("rt{}x{number}_{}_", std::process::id(), sanitize(test_name));
-        let dir = std::env::temp_dir().join(format!("reckon-test-{prefix}"));
+        let prefix = format!("r{:x}n{number}_", std::process::id());
+        let dir = std::env::temp_dir().join(format!("reckon-test-{prefix}{}", sanitize(test_name)));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).expect("temp dir");
         let children: Arc<Mutex<Vec<Child>>> = Arc::default();
@@ -204,10 +206,7 @@ impl Harness {
     pub fn shipped_config(&self, calibrated: bool) -> PathBuf {
         let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sim.toml");
         let mut text = std::fs::read_to_string(shipped).expect("config/sim.toml");
-        text = text.replace(
-            "log_dir = \"/tmp/reckon-log\"",
-            &format!("log_dir = \"{}/log\"", self.dir.display()),
-        );
+        text = format!("log_dir = \"{}/log\"\n{text}", self.dir.display());
         if !calibrated {
             let cut = text
                 .find("# Written by `reckon calibrate compass`")
@@ -239,12 +238,20 @@ impl Harness {
         pid
     }
 
-    /// The MCAP files the shipped stack's logger wrote (`/tmp/reckon-<prefix>/mcap`), sorted.
+    /// The stack's private runtime dir (`reckon_kit::paths`): lock, pty link, iceoryx2's root,
+    /// and (as no systemd gives other ones) the state and the recordings.
+    pub fn run_dir(&self) -> PathBuf {
+        reckon_kit::paths::runtime_dir(&reckon_kit::Prefix::new(&self.prefix).expect("prefix"))
+    }
+
+    /// Where the shipped stack's logger writes (`{logs_dir}/mcap`).
+    pub fn mcap_dir(&self) -> PathBuf {
+        self.run_dir().join("mcap")
+    }
+
+    /// The MCAP files the shipped stack's logger wrote (see [`Harness::mcap_dir`]), sorted.
     pub fn recordings(&self) -> Vec<String> {
-        mcap_files(
-            Path::new(&format!("/tmp/reckon-{}/mcap", self.prefix)),
-            false,
-        )
+        mcap_files(&self.mcap_dir(), false)
     }
 
     /// `reckon log check --json FILES…`: what the union of `files` misses.
@@ -328,15 +335,21 @@ impl Drop for Harness {
         }
         remove_shm(&self.prefix);
         let _ = std::fs::remove_dir_all(&self.dir);
-        // The daemons' run dirs (pty link, lock; one per robot of `reckon up --robots`) and
-        // the simulator's default links: everything in /tmp named after this prefix.
+        // The daemons' run dirs (one per robot of `reckon up --robots`): everything named
+        // after this prefix where run dirs are made.
         let mine = format!("reckon-{}", self.prefix);
-        for entry in std::fs::read_dir("/tmp").into_iter().flatten().flatten() {
-            if entry.file_name().to_string_lossy().starts_with(&mine) {
-                let path = entry.path();
-                let _ = std::fs::remove_dir_all(&path).or_else(|_| std::fs::remove_file(&path));
+        let run_dir = self.run_dir();
+        let mut parents = vec![PathBuf::from("/tmp")];
+        parents.extend(run_dir.parent().map(Path::to_path_buf));
+        for parent in parents {
+            for entry in std::fs::read_dir(parent).into_iter().flatten().flatten() {
+                if entry.file_name().to_string_lossy().starts_with(&mine) {
+                    let path = entry.path();
+                    let _ = std::fs::remove_dir_all(&path).or_else(|_| std::fs::remove_file(&path));
+                }
             }
         }
+        let _ = std::fs::remove_dir_all(&run_dir);
         self.done.store(true, Ordering::Relaxed);
     }
 }
@@ -490,4 +503,104 @@ pub fn wait_until(timeout: Duration, mut condition: impl FnMut() -> bool) -> boo
         std::thread::sleep(Duration::from_millis(20));
     }
     condition()
+}
+
+/// An unprivileged local user made for one test (CI runs as root) and removed on drop: the
+/// attacker of the trust-boundary tests.
+#[derive(Debug)]
+pub struct OtherUser {
+    /// Its name.
+    pub name: String,
+    /// Its uid.
+    pub uid: u32,
+    /// Its primary group.
+    pub gid: u32,
+}
+
+impl OtherUser {
+    /// Creates a system user without a home or a login shell; `None` (with a message on
+    /// stderr) when not root or `useradd` is missing, so the caller can skip.
+    pub fn create(tag: &str) -> Option<Self> {
+        if !nix::unistd::geteuid().is_root() {
+            eprintln!("SKIP: creating a second user needs root");
+            return None;
+        }
+        static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(1);
+        let number = NEXT.fetch_add(1, Ordering::Relaxed);
+        let name = format!("rk{:x}{tag}{number}", std::process::id());
+        // useradd takes a lock on /etc/passwd: parallel tests retry.
+        for _ in 0..50 {
+            let status = Command::new("useradd")
+                .args(["--system", "--no-create-home", "--user-group"])
+                .args(["--shell", "/usr/sbin/nologin", &name])
+                .stderr(Stdio::null())
+                .status();
+            match status {
+                Ok(s) if s.success() => break,
+                Ok(_) => std::thread::sleep(Duration::from_millis(100)),
+                Err(error) => {
+                    eprintln!("SKIP: useradd: {error}");
+                    return None;
+                }
+            }
+        }
+        let user = nix::unistd::User::from_name(&name).ok().flatten()?;
+        Some(Self {
+            name,
+            uid: user.uid.as_raw(),
+            gid: user.gid.as_raw(),
+        })
+    }
+
+    /// `program ARGS…` to run as this user (no supplementary groups, no runtime dir of
+    /// root's).
+    pub fn command(&self, program: impl AsRef<std::ffi::OsStr>) -> Command {
+        use std::os::unix::process::CommandExt;
+        let mut command = Command::new(program);
+        command
+            .uid(self.uid)
+            .gid(self.gid)
+            .env_remove("XDG_RUNTIME_DIR")
+            .env_remove("RECKON_RUN_DIR")
+            .current_dir("/");
+        command
+    }
+
+    /// Runs `sh -c SCRIPT` as this user; whether it succeeded, and its stderr.
+    pub fn sh(&self, script: &str) -> (bool, String) {
+        let output = self
+            .command("sh")
+            .args(["-c", script])
+            .output()
+            .expect("run sh as the other user");
+        (
+            output.status.success(),
+            String::from_utf8_lossy(&output.stderr).to_string(),
+        )
+    }
+}
+
+impl Drop for OtherUser {
+    fn drop(&mut self) {
+        // Its processes first (userdel refuses a user that still runs something).
+        let _ = Command::new("pkill")
+            .args(["-KILL", "-u", &self.name])
+            .status();
+        for _ in 0..50 {
+            let removed = Command::new("userdel")
+                .arg(&self.name)
+                .stderr(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success());
+            if removed
+                || nix::unistd::User::from_name(&self.name)
+                    .ok()
+                    .flatten()
+                    .is_none()
+            {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
 }

@@ -1051,7 +1051,7 @@ fn judge_counters(scenario: &Scenario, timeline: &Timeline, outcome: &mut Outcom
 fn judge_log(harness: &Harness, scenario: &Scenario, outcome: &mut Outcome) {
     let dir = match scenario.small_fs_kib {
         Some(_) => harness.dir.join("small-fs"),
-        None => PathBuf::from(format!("/tmp/reckon-{}/mcap", harness.prefix)),
+        None => harness.mcap_dir(),
     };
     let files = crate::mcap_files(&dir, true);
     if files.is_empty() {

@@ -54,7 +54,10 @@ fn calibrate_odometry_measures_the_simulators_systematic_errors() {
         "the simulator has a wheelbase error"
     );
     harness.start_stack(&config);
+    let config_before = std::fs::read_to_string(&config).unwrap();
 
+    // By default the result goes into the stack's calibration override (the configuration
+    // file stays as it is, as /etc/reckon on the robot), which the daemon merges over it.
     let (ok, stdout, stderr) = harness.reckon(&[
         "calibrate",
         "odometry",
@@ -78,7 +81,12 @@ fn calibrate_odometry_measures_the_simulators_systematic_errors() {
         .unwrap_or_else(|| panic!("no E_max,syst ratio in {stdout}"));
     assert!(ratio >= 10.0, "E_max,syst only {ratio}× smaller");
 
-    let written: toml::Table = std::fs::read_to_string(&config).unwrap().parse().unwrap();
+    let override_path = harness.run_dir().join("calibration.toml");
+    let written: toml::Table = std::fs::read_to_string(&override_path)
+        .unwrap_or_else(|e| panic!("{}: {e}", override_path.display()))
+        .parse()
+        .unwrap();
+    assert_eq!(written.len(), 1, "only [odometry.calibration]: {written:?}");
     let calibration = &written["odometry"]["calibration"];
     let ratio_written = calibration["diameter_ratio"].as_float().unwrap();
     let wheelbase_written = calibration["wheelbase_scale"].as_float().unwrap();
@@ -93,11 +101,11 @@ fn calibrate_odometry_measures_the_simulators_systematic_errors() {
         (wheelbase_written / truth_wheelbase - 1.0).abs() < 0.01,
         "E_b {wheelbase_written} vs the simulator's {truth_wheelbase}"
     );
-    // The rest of the file is as it was.
-    let after = std::fs::read_to_string(&config).unwrap();
-    assert!(after.contains("[compass.calibration]") && after.contains("[services.odometry]"));
+    // The configuration file is as it was.
+    assert_eq!(std::fs::read_to_string(&config).unwrap(), config_before);
 
-    // The estimator was restarted and its dead reckoning applies the new calibration.
+    // The estimator was restarted, the daemon merged the override, and the estimator's dead
+    // reckoning applies the new calibration.
     let node = harness.node("check");
     let poses =
         TopicSubscriber::<Pose>::new(&node, registry::DEAD_RECKONING, SubscriberOptions::LATEST)
@@ -142,6 +150,6 @@ fn calibrate_odometry_refuses_bad_input_before_moving_the_robot() {
         "--config",
         &config.display().to_string(),
     ]);
-    assert!(!ok && stderr.contains("is the stack running"), "{stderr}");
+    assert!(!ok && stderr.contains("no reckon stack runs"), "{stderr}");
     assert_eq!(std::fs::read_to_string(&config).unwrap(), "[odometry]\n");
 }

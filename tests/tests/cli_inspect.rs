@@ -6,6 +6,8 @@ use std::time::Duration;
 #[test]
 fn echo_json_prints_five_consecutive_samples_as_published() {
     let harness = Harness::new("echo_json", Duration::from_secs(60));
+    // Tools attach to a stack: this node stands for one.
+    let _stack = harness.node("stack");
     let mut publisher = harness.command("reckon");
     publisher.args([
         "pub",
@@ -76,18 +78,36 @@ fn echo_of_an_unknown_topic_names_the_known_ones() {
 #[test]
 fn echo_without_a_publisher_says_so() {
     let harness = Harness::new("echo_nopub", Duration::from_secs(30));
-    let mut echo = harness.command("reckon");
-    echo.args([
-        "--prefix",
-        &harness.prefix,
-        "echo",
-        "odometry/fused",
-        "--timeout-s",
-        "0.5",
-    ]);
-    let output = harness.run(echo);
-    assert!(!output.status.success());
-    let stderr = String::from_utf8_lossy(&output.stderr);
+    let echo = |harness: &Harness| {
+        let mut echo = harness.command("reckon");
+        echo.args([
+            "--prefix",
+            &harness.prefix,
+            "echo",
+            "odometry/fused",
+            "--timeout-s",
+            "0.5",
+        ]);
+        let output = harness.run(echo);
+        assert!(!output.status.success());
+        String::from_utf8_lossy(&output.stderr).to_string()
+    };
+    // No stack under the prefix: the tool says so and creates nothing (no run dir, no
+    // iceoryx2 management segment in /dev/shm).
+    let stderr = echo(&harness);
+    assert!(
+        stderr.contains("no reckon stack runs under prefix"),
+        "{stderr}"
+    );
+    assert!(
+        !harness.run_dir().exists(),
+        "{}",
+        harness.run_dir().display()
+    );
+    assert!(harness.shm_files().is_empty(), "{:?}", harness.shm_files());
+    // A stack without the topic's publisher.
+    let _stack = harness.node("stack");
+    let stderr = echo(&harness);
     assert!(
         stderr.contains("no publisher on odometry/fused"),
         "{stderr}"
@@ -97,6 +117,7 @@ fn echo_without_a_publisher_says_so() {
 #[test]
 fn list_shows_every_registered_topic_and_a_live_publisher() {
     let harness = Harness::new("list", Duration::from_secs(60));
+    let _stack = harness.node("stack");
     let mut publisher = harness.command("reckon");
     publisher.args(["pub", "control/setpoint", "{}", "--rate", "20"]);
     harness.spawn(publisher);

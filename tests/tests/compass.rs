@@ -356,6 +356,9 @@ fn calibration_brings_the_heading_error_below_one_degree() {
         "1.5",
         "--speed",
         "80",
+        // Into the file itself (the override is the default: tests/tests/calibration.rs).
+        "--write-to",
+        "config",
     ]);
     assert!(ok, "calibrate failed: {stdout}{stderr}");
     eprintln!("{stdout}");

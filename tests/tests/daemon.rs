@@ -92,7 +92,7 @@ max_restarts = 20
 
 [services.compass-driver]
 command = "reckon-compass-driver"
-args = ["--bus", "sim:/tmp/reckon-{{prefix}}i2c-1"]
+args = ["--bus", "sim:{{run_dir}}/i2c-1"]
 depends_on = ["simulator"]
 backoff_initial_ms = 0
 backoff_max_ms = 0

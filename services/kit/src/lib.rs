@@ -8,6 +8,7 @@
 //! - [`config`]: TOML loading whose errors name the file, the line and the key;
 //! - [`clock`]: `CLOCK_MONOTONIC` nanoseconds, the only clock that stamps samples;
 //! - [`logging`]: `tracing` to stderr, filtered by `RUST_LOG`;
+//! - [`paths`]: the stack's private runtime, state and logs directories, checked before use;
 //! - [`signals`]: SIGTERM/SIGINT as a clean stop for loops that do not use a WaitSet.
 //!
 //! Services wait on a `WaitSet` (see [`node::waitset`]), never by polling.
@@ -19,6 +20,7 @@ pub mod config;
 pub mod heartbeat;
 pub mod logging;
 pub mod node;
+pub mod paths;
 pub mod procfs;
 pub mod rate;
 pub mod service;

@@ -49,12 +49,25 @@ impl Prefix {
         &self.0
     }
 
-    /// The iceoryx2 configuration of this prefix.
+    /// The iceoryx2 configuration of this prefix: its files start with the prefix, and its
+    /// root folder is inside the stack's private runtime dir ([`crate::paths`]).
     pub fn iceoryx2_config(&self) -> anyhow::Result<Config> {
         let mut config = Config::default();
         config.global.prefix = FileName::new(self.0.as_bytes())
             .map_err(|error| anyhow::anyhow!("prefix {:?}: {error:?}", self.0))?;
+        let root = crate::paths::iceoryx2_root(&crate::paths::runtime_dir(self), self)?;
+        let root_text = root.display().to_string();
+        let root_path = iceoryx2::prelude::Path::new(root_text.as_bytes())
+            .map_err(|error| anyhow::anyhow!("iceoryx2 root {root_text}: {error:?}"))?;
+        config.global.set_root_path(&root_path);
         Ok(config)
+    }
+
+    /// The stack's runtime dir, created private if missing, refused if someone else's.
+    pub fn ensure_runtime_dir(&self) -> anyhow::Result<std::path::PathBuf> {
+        let dir = crate::paths::runtime_dir(self);
+        crate::paths::ensure_private_dir(&dir, false)?;
+        Ok(dir)
     }
 }
 
@@ -80,7 +93,37 @@ impl IpcNode {
     /// Creates a node named `name` under `prefix`. iceoryx2's own signal handling is left on:
     /// WaitSets of this node report SIGTERM/SIGINT as a termination request, which the
     /// service loop turns into a clean stop.
+    /// A member of the stack: makes the stack's private runtime dir when it is missing.
     pub fn new(prefix: &Prefix, name: &str) -> anyhow::Result<Self> {
+        prefix.ensure_runtime_dir()?;
+        Self::create(prefix, name)
+    }
+
+    /// A tool looking at a stack: creates nothing (no directory, no management segment) when
+    /// no stack runs under `prefix`, and says so.
+    pub fn attach(prefix: &Prefix, name: &str) -> anyhow::Result<Self> {
+        let dir = crate::paths::runtime_dir(prefix);
+        crate::paths::iceoryx2_root(&dir, prefix)?;
+        let no_stack = || {
+            anyhow::anyhow!(
+                "no reckon stack runs under prefix {:?} (no live process in {}); start one with \
+                 `reckon up`, or give the stack's --prefix",
+                prefix.as_str(),
+                dir.display()
+            )
+        };
+        if std::fs::symlink_metadata(&dir).is_err() {
+            return Err(no_stack());
+        }
+        crate::paths::check_private_dir(&dir)?;
+        // Listing the nodes creates nothing; a node would create the management segment.
+        if live_nodes(prefix)? == 0 {
+            return Err(no_stack());
+        }
+        Self::create(prefix, name)
+    }
+
+    fn create(prefix: &Prefix, name: &str) -> anyhow::Result<Self> {
         tracing::debug!("creating node {name}");
         let config = prefix.iceoryx2_config()?;
         let node_name = NodeName::new(name)
@@ -96,6 +139,10 @@ impl IpcNode {
                     prefix.0
                 )
             })?;
+        // iceoryx2 makes the prefix's management segment 0666; whoever owns it closes it.
+        for problem in tighten_management_segments(prefix) {
+            tracing::warn!("{problem}");
+        }
         Ok(Self {
             node,
             config,
@@ -149,27 +196,33 @@ pub fn validate_robot_id(id: &str) -> Result<(), String> {
     Ok(())
 }
 
-/// Where iceoryx2 keeps a prefix's files: shared memory and its root folder.
-const RESOURCE_DIRS: &[&str] = &[
-    "/dev/shm",
-    "/tmp/iceoryx2/nodes",
-    "/tmp/iceoryx2/services",
-    "/tmp/iceoryx2",
-];
-
-/// Every file and folder of `prefix` in `/dev/shm` and iceoryx2's root folder.
+/// Every file of `prefix` in `/dev/shm` (shared memory stays there whatever the root folder),
+/// and the stack's iceoryx2 root folder if it exists.
 pub fn prefix_files(prefix: &str) -> Vec<std::path::PathBuf> {
     let mut found = Vec::new();
-    for dir in RESOURCE_DIRS {
-        if let Ok(entries) = std::fs::read_dir(dir) {
-            for entry in entries.flatten() {
-                if entry.file_name().to_string_lossy().starts_with(prefix) {
-                    found.push(entry.path());
-                }
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for entry in entries.flatten() {
+            if entry.file_name().to_string_lossy().starts_with(prefix) {
+                found.push(entry.path());
             }
         }
     }
+    if let Ok(valid) = Prefix::new(prefix) {
+        let root = crate::paths::runtime_dir(&valid).join(crate::paths::ICEORYX2_ROOT);
+        if root.is_dir() {
+            found.push(root);
+        }
+    }
     found
+}
+
+/// Removes every file of `prefix` and its whole runtime dir (for benchmarks and tools that
+/// made a stack of their own, after its processes ended).
+pub fn remove_stack_files(prefix: &str) {
+    remove_prefix_files(prefix);
+    if let Ok(valid) = Prefix::new(prefix) {
+        let _ = std::fs::remove_dir_all(crate::paths::runtime_dir(&valid));
+    }
 }
 
 /// Removes every file of `prefix` (for tests and benchmarks, after their processes ended; a
@@ -178,6 +231,135 @@ pub fn remove_prefix_files(prefix: &str) {
     for path in prefix_files(prefix) {
         let _ = std::fs::remove_file(&path).or_else(|_| std::fs::remove_dir_all(&path));
     }
+}
+
+/// Whether iceoryx2's node folder of the prefix's stack exists (something ran under it).
+pub fn stack_exists(prefix: &Prefix) -> bool {
+    crate::paths::runtime_dir(prefix)
+        .join(crate::paths::ICEORYX2_ROOT)
+        .join("nodes")
+        .is_dir()
+}
+
+/// The suffix of iceoryx2's per-prefix management segment in `/dev/shm` (one node counter).
+pub const MANAGEMENT_SEGMENT_SUFFIX: &str = ".global_mgmt";
+/// Its size in iceoryx2 0.10: a version word and the counter.
+pub const MANAGEMENT_SEGMENT_BYTES: u64 = 16;
+
+/// The management segments of `prefix` in `/dev/shm`.
+pub fn management_segments(prefix: &Prefix) -> Vec<std::path::PathBuf> {
+    let mut found: Vec<std::path::PathBuf> = std::fs::read_dir("/dev/shm")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| {
+            let name = e.file_name().to_string_lossy().to_string();
+            name.starts_with(prefix.as_str()) && name.ends_with(MANAGEMENT_SEGMENT_SUFFIX)
+        })
+        .map(|e| e.path())
+        .collect();
+    found.sort();
+    found
+}
+
+/// Closes the prefix's management segments to group and others (iceoryx2 creates them 0666:
+/// any local user could truncate one and make every later node creation hang). Only the
+/// owner can; what stays open is returned as messages.
+pub fn tighten_management_segments(prefix: &Prefix) -> Vec<String> {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let euid = nix::unistd::geteuid().as_raw();
+    let mut problems = Vec::new();
+    for path in management_segments(prefix) {
+        let Ok(meta) = std::fs::symlink_metadata(&path) else {
+            continue;
+        };
+        if meta.permissions().mode() & 0o077 == 0 {
+            continue;
+        }
+        if meta.uid() != euid || !meta.is_file() {
+            problems.push(format!(
+                "{} belongs to {}: it stays open to it",
+                path.display(),
+                crate::paths::owner_text(meta.uid())
+            ));
+            continue;
+        }
+        // Through the open file (fchmod), never through a link.
+        let result = crate::paths::no_follow()
+            .read(true)
+            .open(&path)
+            .and_then(|file| file.set_permissions(std::fs::Permissions::from_mode(0o600)));
+        if let Err(error) = result {
+            problems.push(format!("closing {}: {error}", path.display()));
+        }
+    }
+    problems
+}
+
+/// Before a stack starts (its daemon holds the prefix's lock, so no stack runs): a
+/// management segment of the wrong size (truncated: node creation would hang on it) or made
+/// by another user is removed when this process may, else refused with the reason. Returns
+/// what was removed.
+pub fn check_management_segments(prefix: &Prefix) -> anyhow::Result<Vec<String>> {
+    use std::os::unix::fs::MetadataExt;
+    let euid = nix::unistd::geteuid();
+    let mut removed = Vec::new();
+    for path in management_segments(prefix) {
+        let Ok(meta) = std::fs::symlink_metadata(&path) else {
+            continue;
+        };
+        let foreign = meta.uid() != euid.as_raw();
+        let damaged = !meta.is_file() || meta.len() != MANAGEMENT_SEGMENT_BYTES;
+        if !foreign && !damaged {
+            continue;
+        }
+        let why = if foreign {
+            format!("made by {}", crate::paths::owner_text(meta.uid()))
+        } else {
+            format!("{} bytes instead of {MANAGEMENT_SEGMENT_BYTES}", meta.len())
+        };
+        if foreign && !euid.is_root() {
+            bail!(
+                "{} ({why}) is in the way of this stack's shared memory: refusing to start; \
+                 its owner or root must remove it, or choose another prefix",
+                path.display()
+            );
+        }
+        std::fs::remove_file(&path)
+            .with_context(|| format!("removing the damaged {} ({why})", path.display()))?;
+        removed.push(format!("{} ({why})", path.display()));
+    }
+    Ok(removed)
+}
+
+/// Nodes of `prefix` whose process is alive (dead ones are not counted).
+pub fn live_nodes(prefix: &Prefix) -> anyhow::Result<usize> {
+    if !stack_exists(prefix) {
+        return Ok(0);
+    }
+    let config = prefix.iceoryx2_config()?;
+    let mut alive = 0;
+    Node::<Ipc>::list(&config, |state| {
+        if matches!(state, NodeState::Alive(_)) {
+            alive += 1;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|error| anyhow::anyhow!("listing the nodes of {:?}: {error:?}", prefix.as_str()))?;
+    Ok(alive)
+}
+
+/// At the end of a stack: removes the prefix's management segments when no node of the prefix
+/// is alive any more (iceoryx2 itself never removes them). Returns what was removed.
+pub fn remove_unused_management_segments(prefix: &Prefix) -> Vec<std::path::PathBuf> {
+    // Without the stack's node folder here, a stack may run elsewhere (another run dir): keep.
+    if !stack_exists(prefix) || live_nodes(prefix).map_or(true, |n| n > 0) {
+        return Vec::new();
+    }
+    management_segments(prefix)
+        .into_iter()
+        .filter(|path| std::fs::remove_file(path).is_ok())
+        .collect()
 }
 
 #[cfg(test)]

@@ -31,6 +31,7 @@ pub fn exit_code(error: &anyhow::Error) -> i32 {
 /// Runs a process: see the module's description. Returns only if `run` succeeded.
 pub fn main<A: clap::Parser>(run: impl FnOnce(A) -> anyhow::Result<()>) {
     crate::build_info::answer_query();
+    crate::paths::restrict_umask();
     crate::logging::init();
     let args = crate::cli::parse_or_exit::<A>();
     if let Err(error) = run(args) {

@@ -167,7 +167,7 @@ impl ActiveFile {
         );
         let active_path = options.dir.join(format!("{stem}{ACTIVE_SUFFIX}"));
         let final_path = options.dir.join(format!("{stem}.mcap"));
-        let file = File::create_new(&active_path)
+        let file = new_file(&active_path)
             .with_context(|| format!("creating {}", active_path.display()))?;
         Self::start(options, file, active_path.clone(), final_path, now_ns).inspect_err(|_| {
             // A file without even its header (e.g. on a full disk) holds nothing: remove it.
@@ -371,8 +371,8 @@ pub fn salvage(active: &Path) -> anyhow::Result<Salvaged> {
             }
         }
     }
-    let file =
-        File::create(&temporary).with_context(|| format!("creating {}", temporary.display()))?;
+    let _ = std::fs::remove_file(&temporary);
+    let file = new_file(&temporary).with_context(|| format!("creating {}", temporary.display()))?;
     let options = WriteOptions::new()
         .compression(Some(Compression::Zstd))
         .compression_threads(0)
@@ -727,6 +727,16 @@ pub fn check_union(paths: &[PathBuf]) -> anyhow::Result<UnionCheck> {
         }
     }
     Ok(check)
+}
+
+/// A new file (`O_EXCL`, never through a link; 0640 under the umask).
+fn new_file(path: &Path) -> std::io::Result<File> {
+    use std::os::unix::fs::OpenOptionsExt;
+    reckon_kit::paths::no_follow()
+        .write(true)
+        .create_new(true)
+        .mode(0o640)
+        .open(path)
 }
 
 #[cfg(test)]

@@ -21,7 +21,7 @@ use std::path::PathBuf;
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
-    /// Directory of the MCAP files (default /tmp/reckon-<prefix>/mcap).
+    /// Directory of the MCAP files (default: `mcap` in the logs dir, `$LOGS_DIRECTORY` or the stack's private run dir).
     #[arg(long)]
     dir: Option<PathBuf>,
     /// Rotate files after this many MiB.
@@ -79,7 +79,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let dir = args
         .dir
         .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("/tmp/reckon-{}/mcap", prefix.as_str())));
+        .unwrap_or_else(|| reckon_kit::paths::logs_dir(&prefix).join("mcap"));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     for active in files::list_active(&dir) {
         match files::salvage(&active) {

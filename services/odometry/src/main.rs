@@ -31,7 +31,7 @@ struct Args {
     /// without it, the nominal calibration with online estimation.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Where the state is checkpointed after every step (default /tmp/reckon-<prefix>/odometry.checkpoint).
+    /// Where the state is checkpointed after every step (default: the state dir, `$STATE_DIRECTORY` or the stack's private run dir).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Start from the origin, ignoring any checkpoint.
@@ -105,12 +105,10 @@ fn restore(path: &PathBuf, fresh: bool, params: EkfParams, prior: CalibrationPri
 
 fn run(args: &Args) -> anyhow::Result<()> {
     let prefix = args.common.prefix()?;
-    let path = args.checkpoint.clone().unwrap_or_else(|| {
-        PathBuf::from(format!(
-            "/tmp/reckon-{}/odometry.checkpoint",
-            prefix.as_str()
-        ))
-    });
+    let path = args
+        .checkpoint
+        .clone()
+        .unwrap_or_else(|| reckon_kit::paths::state_dir(&prefix).join("odometry.checkpoint"));
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("creating {}", parent.display()))?;
@@ -132,12 +130,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
         prior,
     );
     let mut estimator = checkpoint.estimator;
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&path)
-        .with_context(|| format!("opening {}", path.display()))?;
+    let file = reckon_kit::paths::open_rw(&path)?;
     file.set_len(CHECKPOINT_BYTES as u64)?;
 
     let node = IpcNode::new(&prefix, "odometry")?;

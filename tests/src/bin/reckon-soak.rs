@@ -249,10 +249,7 @@ fn main() -> anyhow::Result<()> {
     let (ok, _, stderr) = harness.reckon(&["down"]);
     anyhow::ensure!(ok, "reckon down: {stderr}");
     harness.wait_exit(daemon, Duration::from_secs(30));
-    let files = reckon_tests::mcap_files(
-        std::path::Path::new(&format!("/tmp/reckon-{}/mcap", harness.prefix)),
-        true,
-    );
+    let files = reckon_tests::mcap_files(&harness.mcap_dir(), true);
     let log = harness.log_check(&files).map_err(anyhow::Error::msg)?;
     let panics = std::fs::read_to_string(&output)
         .unwrap_or_default()

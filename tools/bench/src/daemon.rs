@@ -34,15 +34,13 @@ pub fn stop_daemon(child: &mut std::process::Child, prefix: &str, grace: Duratio
     }
     let _ = child.kill();
     let _ = child.wait();
-    reckon_kit::node::remove_prefix_files(prefix);
-    let _ = std::fs::remove_dir_all(format!("/tmp/reckon-{prefix}"));
+    reckon_kit::node::remove_stack_files(prefix);
 }
 
 impl Drop for Stack {
     fn drop(&mut self) {
         stop_daemon(&mut self.child, &self.prefix, Duration::from_secs(5));
         let _ = std::fs::remove_dir_all(&self.dir);
-        let _ = std::fs::remove_file(format!("/tmp/reckon-{}i2c-1", self.prefix));
     }
 }
 
@@ -74,7 +72,7 @@ period_s = 1
 
 [services.compass-driver]
 command = "reckon-compass-driver"
-args = ["--bus", "sim:/tmp/reckon-{{prefix}}i2c-1"]
+args = ["--bus", "sim:{{run_dir}}/i2c-1"]
 depends_on = ["simulator"]
 max_restarts = 1000
 period_s = 1

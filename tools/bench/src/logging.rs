@@ -130,9 +130,8 @@ pub fn at_stack_rate(bin_dir: &Path, seconds: f64) -> anyhow::Result<(f64, f64, 
         nix::sys::signal::Signal::SIGTERM,
     );
     let _ = daemon.wait();
-    reckon_kit::node::remove_prefix_files(&prefix);
+    reckon_kit::node::remove_stack_files(&prefix);
     let _ = std::fs::remove_dir_all(&dir);
-    let _ = std::fs::remove_dir_all(format!("/tmp/reckon-{prefix}"));
     let cpu = match (cpu_before, cpu_after) {
         (Some(a), Some(b)) => (b - a) / elapsed * 100.0,
         _ => f64::NAN,

@@ -122,6 +122,7 @@ fn machine() -> String {
 }
 
 fn main() -> anyhow::Result<()> {
+    reckon_kit::paths::restrict_umask();
     let args = Args::parse();
     match args.command {
         Command::Accuracy => {

@@ -151,8 +151,7 @@ impl LoopRun {
         port: Option<&Path>,
     ) -> anyhow::Result<Self> {
         let prefix = format!("bench{tag}{}_{watchers}_", std::process::id());
-        let run_dir = std::env::temp_dir().join(format!("reckon-{prefix}"));
-        std::fs::create_dir_all(&run_dir)?;
+        let run_dir = Prefix::new(&prefix)?.ensure_runtime_dir()?;
         let mut run = Self {
             prefix,
             run_dir,
@@ -442,7 +441,9 @@ pub fn relay(args: &RelayArgs) -> anyhow::Result<()> {
 }
 
 fn prefixed_config(prefix: &str) -> anyhow::Result<iceoryx2::config::Config> {
-    Prefix::new(prefix)?.iceoryx2_config()
+    let prefix = Prefix::new(prefix)?;
+    prefix.ensure_runtime_dir()?;
+    prefix.iceoryx2_config()
 }
 
 fn event(
@@ -497,7 +498,7 @@ fn zenoh_relay(args: &RelayArgs, size: usize) -> anyhow::Result<()> {
 
 /// The three hops over `transport`: this process sends hop 0 and receives hop 3 [µs].
 pub fn three_hops(transport: Transport, samples: usize) -> anyhow::Result<Summary> {
-    let run_name = format!("benchrelay{}_{:?}_", std::process::id(), transport).to_lowercase();
+    let run_name = format!("brelay{}_{:?}_", std::process::id(), transport).to_lowercase();
     let run_dir = std::env::temp_dir().join(&run_name);
     std::fs::create_dir_all(&run_dir)?;
     let run = match transport {
@@ -574,7 +575,7 @@ pub fn three_hops(transport: Transport, samples: usize) -> anyhow::Result<Summar
                     std::thread::sleep(PERIOD);
                 }
                 drop((notifier, listener, first, last, node));
-                reckon_kit::node::remove_prefix_files(&run);
+                reckon_kit::node::remove_stack_files(&run);
             }
             Transport::Zenoh => zenoh_source(&run, port, samples, warmup, &spawn, &mut latencies)?,
         }

@@ -34,11 +34,97 @@ pub enum CalibrateCommand {
     Odometry(crate::calibrate_odometry::OdometryArgs),
 }
 
+/// Where `reckon calibrate` writes its result.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WriteTo {
+    /// The stack's calibration override (`calibration.toml` in its state directory, e.g.
+    /// /var/lib/reckon): the daemon merges it over its configuration file, which stays as it
+    /// is (on the robot /etc/reckon is root's).
+    Override,
+    /// The configuration file itself (a development checkout's config/sim.toml).
+    Config,
+}
+
+/// The TOML document a calibration edits, and where it is written.
+pub(crate) struct Destination {
+    pub path: PathBuf,
+    pub document: toml_edit::DocumentMut,
+}
+
+/// Checks the daemon's configuration `config` before the robot moves, and opens what
+/// `write_to` names.
+pub(crate) fn destination(
+    prefix: &Prefix,
+    config: &Path,
+    write_to: WriteTo,
+) -> anyhow::Result<Destination> {
+    let parse = |path: &Path, text: &str| -> anyhow::Result<toml_edit::DocumentMut> {
+        text.parse()
+            .map_err(|e| anyhow!("{}: not valid TOML: {e}", path.display()))
+    };
+    let text = std::fs::read_to_string(config)
+        .with_context(|| format!("{}: cannot read", config.display()))?;
+    let document = parse(config, &text)?;
+    if write_to == WriteTo::Config {
+        return Ok(Destination {
+            path: config.to_path_buf(),
+            document,
+        });
+    }
+    let path = reckon_kit::paths::state_dir(prefix).join(reckond::overlay::OVERRIDE_FILE);
+    // An existing override must be one the daemon accepts; its other table is kept.
+    let text = match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            reckond::overlay::parse_override(&path, &text).map_err(anyhow::Error::msg)?;
+            text
+        }
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(error) => bail!("{}: cannot read: {error}", path.display()),
+    };
+    Ok(Destination {
+        document: parse(&path, &text)?,
+        path,
+    })
+}
+
+/// Writes `destination` and says where the result went.
+pub(crate) fn write_destination(
+    destination: &Destination,
+    table: &str,
+    config: &Path,
+) -> anyhow::Result<()> {
+    if let Some(dir) = destination.path.parent() {
+        reckon_kit::paths::check_private_dir(dir).or_else(|_| {
+            if destination.path.as_path() == config {
+                Ok(())
+            } else {
+                reckon_kit::paths::ensure_private_dir(dir, false)
+            }
+        })?;
+    }
+    write_atomically(&destination.path, &destination.document.to_string())?;
+    if destination.path.as_path() == config {
+        println!("wrote [{table}] into {}", destination.path.display());
+    } else {
+        println!(
+            "wrote [{table}] into {} (the daemon merges it over {} when it starts a service; \
+             --write-to config edits that file instead)",
+            destination.path.display(),
+            config.display()
+        );
+    }
+    Ok(())
+}
+
 #[derive(Debug, clap::Args)]
 pub struct CompassArgs {
-    /// The configuration file to write `[compass.calibration]` into (the daemon's file).
+    /// The daemon's configuration file (checked before the robot moves; with --write-to
+    /// config, `[compass.calibration]` is written into it).
     #[arg(long)]
     config: PathBuf,
+    /// Where the result goes.
+    #[arg(long, value_enum, default_value_t = WriteTo::Override)]
+    write_to: WriteTo,
     /// Turns to spin (at least one full turn is needed; two average out more).
     #[arg(long, default_value_t = 2.0, value_parser = f64_in(0.5, 20.0))]
     turns: f64,
@@ -66,23 +152,18 @@ pub fn calibrate(prefix: &Prefix, command: &CalibrateCommand) -> anyhow::Result<
     if !(args.speed >= 10.0 && args.speed <= 200.0) {
         bail!("--speed {}: must be within 10..=200 mm/s", args.speed);
     }
-    // Check the file before moving the robot.
-    let text = std::fs::read_to_string(&args.config)
-        .with_context(|| format!("{}: cannot read", args.config.display()))?;
-    let mut document: toml_edit::DocumentMut = text
-        .parse()
-        .map_err(|e| anyhow!("{}: not valid TOML: {e}", args.config.display()))?;
+    // Check the files before moving the robot.
+    let mut destination = destination(prefix, &args.config, args.write_to)?;
 
     let points = spin(prefix, args)?;
     let fit = fit_calibration(&points).map_err(|e| anyhow!("calibration failed: {e}"))?;
     report(&fit);
     if args.dry_run {
-        println!("dry run: {} not written", args.config.display());
+        println!("dry run: {} not written", destination.path.display());
         return Ok(());
     }
-    set_calibration(&mut document, &fit);
-    write_atomically(&args.config, &document.to_string())?;
-    println!("wrote [compass.calibration] into {}", args.config.display());
+    set_calibration(&mut destination.document, &fit);
+    write_destination(&destination, "compass.calibration", &args.config)?;
     if !args.no_restart {
         match crate::stack::call(prefix, control_operation::RESTART, "compass-driver", 0, 0) {
             Ok(()) => {}
@@ -96,7 +177,7 @@ pub fn calibrate(prefix: &Prefix, command: &CalibrateCommand) -> anyhow::Result<
 
 /// Spins the robot, collecting raw horizontal field samples [gauss].
 fn spin(prefix: &Prefix, args: &CompassArgs) -> anyhow::Result<Vec<[f64; 2]>> {
-    let node = IpcNode::new(prefix, &format!("reckon-calibrate-{}", std::process::id()))?;
+    let node = IpcNode::attach(prefix, &format!("reckon-calibrate-{}", std::process::id()))?;
     let compass = TopicSubscriber::<Compass>::open_existing(
         &node,
         registry::COMPASS_HEADING,
@@ -313,10 +394,5 @@ fn set_calibration(document: &mut toml_edit::DocumentMut, fit: &Fit) {
 
 /// Replaces `path` with `text` through a temporary file and a rename (keeping its mode).
 pub(crate) fn write_atomically(path: &Path, text: &str) -> anyhow::Result<()> {
-    let temporary = path.with_extension(format!("tmp.{}", std::process::id()));
-    std::fs::write(&temporary, text).with_context(|| format!("writing {}", temporary.display()))?;
-    if let Ok(metadata) = std::fs::metadata(path) {
-        let _ = std::fs::set_permissions(&temporary, metadata.permissions());
-    }
-    std::fs::rename(&temporary, path).with_context(|| format!("replacing {}", path.display()))
+    reckon_kit::paths::write_atomic(path, text.as_bytes())
 }

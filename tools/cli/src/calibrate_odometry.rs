@@ -6,7 +6,7 @@
 //! checked by replaying them through the estimator with the new calibration before it is
 //! written into `[odometry.calibration]`; then the estimator is restarted to apply it.
 
-use anyhow::{Context, anyhow, bail};
+use anyhow::{anyhow, bail};
 use iceoryx2::prelude::*;
 use reckon_heading_controller::square::{Square, Step};
 use reckon_ipc_types::{Create2Sensors, Pose, SimTruth, control_operation, registry};
@@ -32,9 +32,13 @@ pub enum Reference {
 
 #[derive(Debug, clap::Args)]
 pub struct OdometryArgs {
-    /// The configuration file to write `[odometry.calibration]` into (the daemon's file).
+    /// The daemon's configuration file (checked before the robot moves; with --write-to
+    /// config, `[odometry.calibration]` is written into it).
     #[arg(long)]
     config: PathBuf,
+    /// Where the result goes.
+    #[arg(long, value_enum, default_value_t = crate::calibrate::WriteTo::Override)]
+    write_to: crate::calibrate::WriteTo,
     /// Side of the squares [m] (Borenstein and Feng used 4 m; longer sides measure the
     /// diameters better, the room permitting).
     #[arg(long, default_value_t = 2.0, value_parser = f64_in(0.3, 20.0))]
@@ -85,7 +89,7 @@ fn pose2(pose: &Pose) -> Pose2 {
 
 impl Session {
     fn new(prefix: &Prefix) -> anyhow::Result<Self> {
-        let node = IpcNode::new(prefix, &format!("reckon-calibrate-{}", std::process::id()))?;
+        let node = IpcNode::attach(prefix, &format!("reckon-calibrate-{}", std::process::id()))?;
         let missing = |what: &str| {
             anyhow!(
                 "no {what} under prefix {:?}: is the stack running (reckon status)?",
@@ -313,12 +317,8 @@ fn print_summary(label: &str, summary: &Summary) {
 }
 
 pub fn calibrate(prefix: &Prefix, args: &OdometryArgs) -> anyhow::Result<()> {
-    // Check the file before moving the robot.
-    let text = std::fs::read_to_string(&args.config)
-        .with_context(|| format!("{}: cannot read", args.config.display()))?;
-    let mut document: toml_edit::DocumentMut = text
-        .parse()
-        .map_err(|e| anyhow!("{}: not valid TOML: {e}", args.config.display()))?;
+    // Check the files before moving the robot.
+    let mut destination = crate::calibrate::destination(prefix, &args.config, args.write_to)?;
     let mut session = Session::new(prefix)?;
     match (args.reference, session.truth.is_some()) {
         (Reference::Truth, false) => bail!(
@@ -441,15 +441,11 @@ pub fn calibrate(prefix: &Prefix, args: &OdometryArgs) -> anyhow::Result<()> {
         );
     }
     if args.dry_run {
-        println!("dry run: {} not written", args.config.display());
+        println!("dry run: {} not written", destination.path.display());
         return Ok(());
     }
-    set_calibration(&mut document, &corrected, args, &before, &after);
-    crate::calibrate::write_atomically(&args.config, &document.to_string())?;
-    println!(
-        "wrote [odometry.calibration] into {}",
-        args.config.display()
-    );
+    set_calibration(&mut destination.document, &corrected, args, &before, &after);
+    crate::calibrate::write_destination(&destination, "odometry.calibration", &args.config)?;
     if !args.no_restart
         && let Err(error) = crate::stack::call(prefix, control_operation::RESTART, "odometry", 0, 0)
     {

@@ -53,6 +53,7 @@ struct Check {
 pub fn doctor(prefix: &Prefix, args: &DoctorArgs) -> anyhow::Result<()> {
     let mut checks = Vec::new();
     check_binaries(&mut checks)?;
+    check_directories(prefix, &mut checks);
     check_shared_memory(prefix, args, &mut checks)?;
     check_config(args.config.as_deref(), &mut checks);
     let failed = checks.iter().filter(|c| c.verdict == Verdict::Fail).count();
@@ -142,11 +143,77 @@ fn check_binaries(checks: &mut Vec<Check>) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The stack's directories (private, or absent) and every shared-memory file of the prefix
+/// that another user owns or can write.
+fn check_directories(prefix: &Prefix, checks: &mut Vec<Check>) {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let run_dir = reckon_kit::paths::runtime_dir(prefix);
+    let (verdict, detail) = match std::fs::symlink_metadata(&run_dir) {
+        Err(_) => (Verdict::Ok, format!("{} (not made yet)", run_dir.display())),
+        Ok(meta) => match reckon_kit::paths::private_dir_problem(&run_dir, &meta) {
+            None => (Verdict::Ok, format!("{} (private)", run_dir.display())),
+            Some(problem) => (Verdict::Fail, problem),
+        },
+    };
+    checks.push(Check {
+        check: "run directory".into(),
+        verdict,
+        detail,
+    });
+    let euid = nix::unistd::geteuid().as_raw();
+    let mut open = Vec::new();
+    for path in reckon_kit::node::prefix_files(prefix.as_str()) {
+        let Ok(meta) = std::fs::symlink_metadata(&path) else {
+            continue;
+        };
+        if !path.starts_with("/dev/shm") {
+            continue;
+        }
+        let mode = meta.permissions().mode() & 0o777;
+        if meta.uid() != euid {
+            open.push(format!(
+                "{} belongs to {}",
+                path.display(),
+                reckon_kit::paths::owner_text(meta.uid())
+            ));
+        } else if mode & 0o022 != 0 {
+            open.push(format!(
+                "{} is writable by others (mode {mode:04o})",
+                path.display()
+            ));
+        }
+    }
+    checks.push(Check {
+        check: "shared memory access".into(),
+        verdict: if open.is_empty() {
+            Verdict::Ok
+        } else {
+            Verdict::Fail
+        },
+        detail: if open.is_empty() {
+            "no file of the prefix is another user's or writable by others".into()
+        } else {
+            open.join("; ")
+        },
+    });
+}
+
 fn check_shared_memory(
     prefix: &Prefix,
     args: &DoctorArgs,
     checks: &mut Vec<Check>,
 ) -> anyhow::Result<()> {
+    if !reckon_kit::node::stack_exists(prefix) {
+        checks.push(Check {
+            check: "processes attached".into(),
+            verdict: Verdict::Ok,
+            detail: format!(
+                "none under prefix {:?} (no stack ran here)",
+                prefix.as_str()
+            ),
+        });
+        return Ok(());
+    }
     let config = prefix.iceoryx2_config()?;
     let mut alive = Vec::new();
     let mut dead = Vec::new();

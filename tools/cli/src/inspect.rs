@@ -20,7 +20,7 @@ pub fn find_topic(name: &str) -> anyhow::Result<&'static Topic> {
 }
 
 fn tool_node(prefix: &Prefix, tool: &str) -> anyhow::Result<IpcNode> {
-    IpcNode::new(prefix, &format!("reckon-{tool}-{}", std::process::id()))
+    IpcNode::attach(prefix, &format!("reckon-{tool}-{}", std::process::id()))
 }
 
 #[derive(Debug, clap::Args)]

@@ -125,6 +125,7 @@ enum Command {
 
 fn main() {
     reckon_kit::build_info::answer_query();
+    reckon_kit::paths::restrict_umask();
     reckon_kit::logging::init();
     reckon_kit::cli::quiet_broken_pipe();
     let cli: Cli = reckon_kit::cli::parse_or_exit();
@@ -151,6 +152,11 @@ fn main() {
         Command::Turn(args) => mission::turn(&prefix, &args),
         Command::Mission(command) => mission::mission(&prefix, &command),
     });
+    // This tool's nodes are gone: if it was the last process of a stack that ended meanwhile,
+    // the stack's management segment goes too.
+    if let Ok(prefix) = cli.common.prefix() {
+        reckon_kit::node::remove_unused_management_segments(&prefix);
+    }
     if let Err(error) = result {
         eprintln!("reckon: {error:#}");
         std::process::exit(1);

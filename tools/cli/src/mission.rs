@@ -92,7 +92,7 @@ struct Session {
 
 impl Session {
     fn new(prefix: &Prefix) -> anyhow::Result<Self> {
-        let node = IpcNode::new(prefix, &format!("reckon-mission-{}", std::process::id()))?;
+        let node = IpcNode::attach(prefix, &format!("reckon-mission-{}", std::process::id()))?;
         let poses = TopicSubscriber::<Pose>::open_existing(&node, registry::FUSED_POSE, SubscriberOptions::LATEST)
             .map_err(|_| anyhow!("no fused pose under prefix {:?}: is the stack (odometry, heading-controller) running?", prefix.as_str()))?;
         let truth = TopicSubscriber::<SimTruth>::open_existing(

@@ -222,7 +222,7 @@ fn up_robots(prefix: &Prefix, args: &UpArgs, count: u32) -> anyhow::Result<()> {
 }
 
 fn client(prefix: &Prefix) -> anyhow::Result<(IpcNode, ControlClient)> {
-    let node = IpcNode::new(prefix, &format!("reckon-control-{}", std::process::id()))?;
+    let node = IpcNode::attach(prefix, &format!("reckon-control-{}", std::process::id()))?;
     let client = ControlClient::connect(&node)?;
     Ok((node, client))
 }
@@ -373,7 +373,7 @@ pub fn status(prefix: &Prefix, args: &StatusArgs) -> anyhow::Result<()> {
     if let Some(robot) = &args.remote {
         return crate::remote::status(robot, args.json, &args.zenoh);
     }
-    let node = IpcNode::new(prefix, &format!("reckon-status-{}", std::process::id()))?;
+    let node = IpcNode::attach(prefix, &format!("reckon-status-{}", std::process::id()))?;
     let status = latest_status(&node)?;
     let latch = safe_stop_state(&node);
     if args.json {
@@ -626,7 +626,7 @@ pub fn fault(prefix: &Prefix, command: &FaultCommand) -> anyhow::Result<()> {
 }
 
 fn sim_fault(prefix: &Prefix, fault: SimFault) -> anyhow::Result<()> {
-    let node = IpcNode::new(prefix, &format!("reckon-fault-{}", std::process::id()))?;
+    let node = IpcNode::attach(prefix, &format!("reckon-fault-{}", std::process::id()))?;
     let mut faults = TopicPublisher::<SimFault>::new(&node, registry::SIM_FAULTS)?;
     // Only the simulator subscribes to faults: without it, nothing would happen.
     let subscribers = reckon_kit::topic::pubsub_service::<SimFault>(

@@ -121,7 +121,7 @@ fn latest<T: Sample>(
 
 impl Top {
     fn new(prefix: &Prefix) -> anyhow::Result<Self> {
-        let node = IpcNode::new(prefix, &format!("reckon-top-{}", std::process::id()))?;
+        let node = IpcNode::attach(prefix, &format!("reckon-top-{}", std::process::id()))?;
         Ok(Self {
             node,
             status: None,

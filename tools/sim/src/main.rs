@@ -34,7 +34,7 @@ use std::time::Duration;
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
-    /// Stable path of the serial port (a symlink to the pty); default /tmp/reckon-<prefix>create2.
+    /// Stable path of the serial port (a symlink to the pty); default: `create2` in the stack's private run dir.
     #[arg(long)]
     link: Option<PathBuf>,
     /// Seed of every random choice: the same seed gives the same run.
@@ -102,7 +102,7 @@ struct Args {
     /// Drive the paper's Table I run N (1–7) by itself: speed and time from Table I.
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=7))]
     table1_test: Option<u8>,
-    /// Unix socket of the simulated I2C bus; default /tmp/reckon-<prefix>i2c-1.
+    /// Unix socket of the simulated I2C bus; default: `i2c-1` in the stack's private run dir.
     #[arg(long)]
     i2c_socket: Option<PathBuf>,
     /// What answers on the I2C bus.
@@ -182,7 +182,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let link = args
         .link
         .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("/tmp/reckon-{}create2", prefix.as_str())));
+        .unwrap_or_else(|| reckon_kit::paths::runtime_dir(&prefix).join("create2"));
     let stop = reckon_kit::signals::StopFlag::install()?;
     let node = IpcNode::new(&prefix, "simulator")?;
     let mut truth_publisher = TopicPublisher::<SimTruth>::new(&node, registry::SIM_TRUTH)?;
@@ -242,7 +242,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let i2c_path = args
         .i2c_socket
         .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("/tmp/reckon-{}i2c-1", prefix.as_str())));
+        .unwrap_or_else(|| reckon_kit::paths::runtime_dir(&prefix).join("i2c-1"));
     let _i2c = i2c::I2cServer::start(&i2c_path, Arc::clone(&magnetometer))?;
 
     let mut pty = Some(pty::Pty::open(&link)?);
