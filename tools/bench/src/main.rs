@@ -235,6 +235,14 @@ the first 100 of each are warm-up and not counted.\n\n{pipeline}\n\n\
 the last report, copied from docs/soak.md). It ran while the machine was also building and benchmarking, so \
 its latencies are pessimistic.\n\n{soak}"
             );
+            // The staged release (tools/dist/dist.sh --report docs/release-size.md).
+            let release_path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/release-size.md");
+            let release = std::fs::read_to_string(release_path).unwrap_or_else(|_| {
+                "No report in docs/release-size.md: run `tools/dist/dist.sh --report docs/release-size.md`.\n".into()
+            });
+            let report = format!(
+                "{report}\n## Release size\n\n`tools/dist/dist.sh --report docs/release-size.md` (not re-run by `all`).\n\n{release}"
+            );
             std::fs::write(&write, report)?;
             eprintln!("wrote {}", write.display());
         }
