@@ -379,20 +379,18 @@ pub fn salvage(active: &Path) -> anyhow::Result<Salvaged> {
         .library("reckon-logger salvage".to_string());
     let mut writer = Writer::with_options(BufWriter::new(file), options)?;
     let mut messages = 0u64;
-    let stream = mcap::MessageStream::new_with_options(
-        &bytes,
-        enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
-    );
-    if let Ok(stream) = stream {
-        for message in stream {
-            match message {
-                Ok(message) => {
-                    writer.write(&message)?;
-                    messages += 1;
-                }
-                Err(_) => break, // the torn end of the crashed file
+    // Up to the torn end of the crashed file.
+    let mut failure = None;
+    read_messages(&bytes, |message| {
+        if failure.is_none() {
+            match writer.write(message) {
+                Ok(()) => messages += 1,
+                Err(error) => failure = Some(error),
             }
         }
+    });
+    if let Some(error) = failure {
+        return Err(error.into());
     }
     for record in &metadata {
         writer.write_metadata(record)?;
@@ -430,26 +428,95 @@ pub fn salvage(active: &Path) -> anyhow::Result<Salvaged> {
 pub type LastSeen = HashMap<(String, u64), (u64, u64)>;
 
 /// Reads every message of `path` leniently (crashed files too).
-pub fn for_each_message(
-    path: &Path,
-    mut each: impl FnMut(&mcap::Message<'_>),
-) -> anyhow::Result<bool> {
+pub fn for_each_message(path: &Path, each: impl FnMut(&mcap::Message<'_>)) -> anyhow::Result<bool> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     if bytes.len() < 8 || &bytes[..8] != b"\x89MCAP0\r\n" {
         bail!("{} is not an MCAP file (bad magic)", path.display());
     }
     let finished = matches!(mcap::read::Summary::read(&bytes), Ok(Some(_)));
-    let stream = mcap::MessageStream::new_with_options(
-        &bytes,
-        enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
-    )?;
-    for message in stream {
-        match message {
-            Ok(message) => each(&message),
+    read_messages(&bytes, each);
+    Ok(finished)
+}
+
+/// Longest record read [bytes]: anything longer is damage (a chunk of the logger is a few MB).
+const RECORD_LIMIT_BYTES: usize = 1 << 30;
+
+/// Calls `each` with every message of the MCAP file `bytes`, in file order (chunks
+/// decompressed), up to the first damaged record. Every record length is bounded
+/// ([`RECORD_LIMIT_BYTES`]): `mcap::MessageStream` takes any 64-bit length, and one near
+/// `u64::MAX` makes it overflow (found by the `mcap_readers` fuzz target).
+pub fn read_messages(bytes: &[u8], mut each: impl FnMut(&mcap::Message<'_>)) {
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    use std::borrow::Cow;
+    use std::sync::Arc;
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_record_length_limit(RECORD_LIMIT_BYTES),
+    );
+    let mut rest = bytes;
+    let mut schemas: HashMap<u16, Arc<mcap::Schema<'static>>> = HashMap::new();
+    let mut channels: HashMap<u16, Arc<mcap::Channel<'static>>> = HashMap::new();
+    while let Some(event) = reader.next_event() {
+        let (opcode, data) = match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(rest.len());
+                if n == 0 {
+                    break;
+                }
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+                continue;
+            }
+            Ok(LinearReadEvent::Record { data, opcode }) => (opcode, data),
+            Err(_) => break,
+        };
+        match mcap::parse_record(opcode, data) {
+            Ok(mcap::records::Record::Schema { header, data }) => {
+                let schema = mcap::Schema {
+                    id: header.id,
+                    name: header.name,
+                    encoding: header.encoding,
+                    data: Cow::Owned(data.into_owned()),
+                };
+                schemas.insert(schema.id, Arc::new(schema));
+            }
+            Ok(mcap::records::Record::Channel(channel)) => {
+                // A channel names schema 0 for "none"; an unknown one is damage: skip it.
+                let schema = match channel.schema_id {
+                    0 => None,
+                    id => match schemas.get(&id) {
+                        Some(schema) => Some(Arc::clone(schema)),
+                        None => continue,
+                    },
+                };
+                let channel = mcap::Channel {
+                    id: channel.id,
+                    topic: channel.topic,
+                    schema,
+                    message_encoding: channel.message_encoding,
+                    metadata: channel.metadata,
+                };
+                channels.insert(channel.id, Arc::new(channel));
+            }
+            Ok(mcap::records::Record::Message { header, data }) => {
+                let Some(channel) = channels.get(&header.channel_id) else {
+                    continue;
+                };
+                each(&mcap::Message {
+                    channel: Arc::clone(channel),
+                    sequence: header.sequence,
+                    log_time: header.log_time,
+                    publish_time: header.publish_time,
+                    data,
+                });
+            }
+            Ok(mcap::records::Record::DataEnd(_)) => break,
+            Ok(_) => {}
             Err(_) => break,
         }
     }
-    Ok(finished)
 }
 
 /// The MCAP files of `dir`, oldest first (names sort by time).
@@ -741,6 +808,18 @@ fn new_file(path: &Path) -> std::io::Result<File> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_record_length_near_u64_max_is_damage_not_a_panic() {
+        // Found by the mcap_readers fuzz target: the magic, then an opcode and a length of
+        // all ones (mcap's MessageStream overflowed adding the header size to it).
+        let mut bytes = b"\x89MCAP0\r\n".to_vec();
+        bytes.extend_from_slice(&[0xff; 20]);
+        bytes.push(0x0a);
+        let mut messages = 0;
+        super::read_messages(&bytes, |_| messages += 1);
+        assert_eq!(messages, 0);
+    }
+
     #[test]
     fn loss_records_parse_back() {
         assert_eq!(
