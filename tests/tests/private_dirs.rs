@@ -290,7 +290,8 @@ fn a_calibration_override_cannot_change_what_the_daemon_runs() {
     let harness = Harness::new("override_refused", Duration::from_secs(60));
     // Whoever can write the state directory (the service user) plants commands in the
     // override the daemon merges.
-    let run_dir = harness.run_dir();
+    // The run dir `daemon()` resolves (no XDG dir: /tmp).
+    let run_dir = PathBuf::from(format!("/tmp/reckon-{}", harness.prefix));
     reckon_kit::paths::ensure_private_dir(&run_dir, false).unwrap();
     let victim = harness.dir.join("ran");
     std::fs::write(
