@@ -438,25 +438,26 @@ pub fn for_each_message(path: &Path, each: impl FnMut(&mcap::Message<'_>)) -> an
     Ok(finished)
 }
 
-/// Longest record read [bytes]: anything longer is damage (a chunk of the logger is a few MB).
+/// Longest record read, and longest chunk decompressed [bytes]: anything longer is damage (a
+/// chunk of the logger is a few MB).
 const RECORD_LIMIT_BYTES: usize = 1 << 30;
 
-/// Calls `each` with every message of the MCAP file `bytes`, in file order (chunks
-/// decompressed), up to the first damaged record. Every record length is bounded
-/// ([`RECORD_LIMIT_BYTES`]): `mcap::MessageStream` takes any 64-bit length, and one near
-/// `u64::MAX` makes it overflow (found by the `mcap_readers` fuzz target).
+/// Calls `each` with every message of the MCAP file `bytes`, in file order, up to the first
+/// damaged record. mcap's `MessageStream` is not used: it takes any 64-bit record length (one
+/// near `u64::MAX` overflows) and a record running past the end of an uncompressed chunk
+/// underflows its count (both found by the `mcap_readers` fuzz target). Here the top-level
+/// records come from mcap's sans-io reader with a length limit and whole chunks, and each
+/// chunk is decompressed (bounded) and read as a flat record stream bounded by its own size.
 pub fn read_messages(bytes: &[u8], mut each: impl FnMut(&mcap::Message<'_>)) {
     use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
-    use std::borrow::Cow;
-    use std::sync::Arc;
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
             .with_skip_end_magic(true)
+            .with_emit_chunks(true)
             .with_record_length_limit(RECORD_LIMIT_BYTES),
     );
     let mut rest = bytes;
-    let mut schemas: HashMap<u16, Arc<mcap::Schema<'static>>> = HashMap::new();
-    let mut channels: HashMap<u16, Arc<mcap::Channel<'static>>> = HashMap::new();
+    let mut channels = ReadChannels::default();
     while let Some(event) = reader.next_event() {
         let (opcode, data) = match event {
             Ok(LinearReadEvent::ReadRequest(need)) => {
@@ -473,22 +474,87 @@ pub fn read_messages(bytes: &[u8], mut each: impl FnMut(&mcap::Message<'_>)) {
             Err(_) => break,
         };
         match mcap::parse_record(opcode, data) {
-            Ok(mcap::records::Record::Schema { header, data }) => {
+            Ok(mcap::records::Record::Chunk { header, data }) => {
+                let Some(content) = decompress_chunk(&header, &data) else {
+                    break;
+                };
+                let mut damaged = false;
+                for record in mcap::read::LinearReader::sans_magic(&content) {
+                    let taken = match record {
+                        Ok(record) => channels.take(record, &mut each),
+                        Err(_) => false,
+                    };
+                    if !taken {
+                        damaged = true;
+                        break;
+                    }
+                }
+                if damaged {
+                    break;
+                }
+            }
+            Ok(record) => {
+                if !channels.take(record, &mut each) {
+                    break;
+                }
+            }
+            Err(_) => break,
+        }
+    }
+}
+
+/// A chunk's records, decompressed; `None` for an unknown compression or a damaged chunk.
+fn decompress_chunk<'a>(
+    header: &mcap::records::ChunkHeader,
+    data: &'a [u8],
+) -> Option<std::borrow::Cow<'a, [u8]>> {
+    use std::borrow::Cow;
+    let size = usize::try_from(header.uncompressed_size)
+        .ok()
+        .filter(|&n| n <= RECORD_LIMIT_BYTES)?;
+    match header.compression.as_str() {
+        "" => (data.len() == size).then_some(Cow::Borrowed(data)),
+        "zstd" => zstd::bulk::decompress(data, size)
+            .ok()
+            .filter(|content| content.len() == size)
+            .map(Cow::Owned),
+        _ => None,
+    }
+}
+
+/// The schemas and channels seen so far, and what a record means for the reader.
+#[derive(Default)]
+struct ReadChannels {
+    schemas: HashMap<u16, std::sync::Arc<mcap::Schema<'static>>>,
+    channels: HashMap<u16, std::sync::Arc<mcap::Channel<'static>>>,
+}
+
+impl ReadChannels {
+    /// Takes one record (a message goes to `each`); `false` when the reading ends here (the
+    /// data end).
+    fn take(
+        &mut self,
+        record: mcap::records::Record<'_>,
+        each: &mut impl FnMut(&mcap::Message<'_>),
+    ) -> bool {
+        use std::sync::Arc;
+        match record {
+            mcap::records::Record::Schema { header, data } => {
                 let schema = mcap::Schema {
                     id: header.id,
                     name: header.name,
                     encoding: header.encoding,
-                    data: Cow::Owned(data.into_owned()),
+                    data: std::borrow::Cow::Owned(data.into_owned()),
                 };
-                schemas.insert(schema.id, Arc::new(schema));
+                self.schemas.insert(schema.id, Arc::new(schema));
             }
-            Ok(mcap::records::Record::Channel(channel)) => {
-                // A channel names schema 0 for "none"; an unknown one is damage: skip it.
+            mcap::records::Record::Channel(channel) => {
+                // Schema 0 means none; a channel naming an unknown schema is skipped.
                 let schema = match channel.schema_id {
                     0 => None,
-                    id => match schemas.get(&id) {
+                    id => match self.schemas.get(&id) {
                         Some(schema) => Some(Arc::clone(schema)),
-                        None => continue,
+                        None => return true,
                     },
                 };
                 let channel = mcap::Channel {
@@ -498,24 +564,23 @@ pub fn read_messages(bytes: &[u8], mut each: impl FnMut(&mcap::Message<'_>)) {
                     message_encoding: channel.message_encoding,
                     metadata: channel.metadata,
                 };
-                channels.insert(channel.id, Arc::new(channel));
+                self.channels.insert(channel.id, Arc::new(channel));
             }
-            Ok(mcap::records::Record::Message { header, data }) => {
-                let Some(channel) = channels.get(&header.channel_id) else {
-                    continue;
-                };
-                each(&mcap::Message {
-                    channel: Arc::clone(channel),
-                    sequence: header.sequence,
-                    log_time: header.log_time,
-                    publish_time: header.publish_time,
-                    data,
-                });
+            mcap::records::Record::Message { header, data } => {
+                if let Some(channel) = self.channels.get(&header.channel_id) {
+                    each(&mcap::Message {
+                        channel: Arc::clone(channel),
+                        sequence: header.sequence,
+                        log_time: header.log_time,
+                        publish_time: header.publish_time,
+                        data,
+                    });
+                }
             }
-            Ok(mcap::records::Record::DataEnd(_)) => break,
-            Ok(_) => {}
-            Err(_) => break,
+            mcap::records::Record::DataEnd(_) => return false,
+            _ => {}
         }
+        true
     }
 }
 
@@ -815,6 +880,28 @@ mod tests {
         let mut bytes = b"\x89MCAP0\r\n".to_vec();
         bytes.extend_from_slice(&[0xff; 20]);
         bytes.push(0x0a);
+        let mut messages = 0;
+        super::read_messages(&bytes, |_| messages += 1);
+        assert_eq!(messages, 0);
+    }
+
+    #[test]
+    fn a_record_past_the_end_of_its_chunk_is_damage_not_a_panic() {
+        // Found by the mcap_readers fuzz target: an uncompressed chunk whose one record
+        // claims more bytes than the chunk holds (mcap's reader underflowed its count).
+        let inner: Vec<u8> = [&[0x05u8][..], &100u64.to_le_bytes(), &[0u8; 7]].concat();
+        let mut body = Vec::new();
+        body.extend_from_slice(&0u64.to_le_bytes()); // message start time
+        body.extend_from_slice(&0u64.to_le_bytes()); // message end time
+        body.extend_from_slice(&(inner.len() as u64).to_le_bytes()); // uncompressed size
+        body.extend_from_slice(&0u32.to_le_bytes()); // uncompressed crc (none)
+        body.extend_from_slice(&0u32.to_le_bytes()); // compression "" (length 0)
+        body.extend_from_slice(&(inner.len() as u64).to_le_bytes()); // records' length
+        body.extend_from_slice(&inner);
+        let mut bytes = b"\x89MCAP0\r\n".to_vec();
+        bytes.push(0x06);
+        bytes.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        bytes.extend_from_slice(&body);
         let mut messages = 0;
         super::read_messages(&bytes, |_| messages += 1);
         assert_eq!(messages, 0);
