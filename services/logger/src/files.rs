@@ -358,19 +358,7 @@ pub fn salvage(active: &Path) -> anyhow::Result<Salvaged> {
     let stem = name.strip_suffix(ACTIVE_SUFFIX).unwrap_or(name);
     let target = active.with_file_name(format!("{stem}.mcap"));
     let temporary = active.with_file_name(format!("{stem}.salvage.tmp"));
-    let mut metadata = Vec::new();
-    if let Ok(reader) = mcap::read::LinearReader::new_with_options(
-        &bytes,
-        enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
-    ) {
-        for record in reader {
-            match record {
-                Ok(mcap::records::Record::Metadata(m)) => metadata.push(m),
-                Ok(_) => {}
-                Err(_) => break,
-            }
-        }
-    }
+    let metadata = read_metadata(&bytes);
     let _ = std::fs::remove_file(&temporary);
     let file = new_file(&temporary).with_context(|| format!("creating {}", temporary.display()))?;
     let options = WriteOptions::new()
@@ -443,12 +431,39 @@ pub fn for_each_message(path: &Path, each: impl FnMut(&mcap::Message<'_>)) -> an
 const RECORD_LIMIT_BYTES: usize = 1 << 30;
 
 /// Calls `each` with every message of the MCAP file `bytes`, in file order, up to the first
-/// damaged record. mcap's `MessageStream` is not used: it takes any 64-bit record length (one
-/// near `u64::MAX` overflows) and a record running past the end of an uncompressed chunk
-/// underflows its count (both found by the `mcap_readers` fuzz target). Here the top-level
-/// records come from mcap's sans-io reader with a length limit and whole chunks, and each
-/// chunk is decompressed (bounded) and read as a flat record stream bounded by its own size.
+/// damaged record. mcap's `MessageStream` is not used, nor `parse_record` on records we do not
+/// need: with it a record length near `u64::MAX` overflowed, a record running past the end of
+/// an uncompressed chunk underflowed a count, and a short attachment record sliced out of
+/// bounds (all three found by the `mcap_readers` fuzz target). Here the top-level records come
+/// from mcap's sans-io reader with a length limit and whole chunks; each chunk is
+/// decompressed (bounded by its declared size) and walked as a flat record stream with checked
+/// lengths; only schemas, channels, messages, metadata and the data end are parsed.
 pub fn read_messages(bytes: &[u8], mut each: impl FnMut(&mcap::Message<'_>)) {
+    scan(bytes, &mut each, &mut |_| {});
+}
+
+/// The metadata records of the MCAP file `bytes` (read like [`read_messages`]).
+pub fn read_metadata(bytes: &[u8]) -> Vec<mcap::records::Metadata> {
+    let mut found = Vec::new();
+    scan(bytes, &mut |_| {}, &mut |m| found.push(m));
+    found
+}
+
+/// The records the readers parse; every other opcode is skipped unread.
+const READ_OPCODES: [u8; 6] = [
+    mcap::records::op::SCHEMA,
+    mcap::records::op::CHANNEL,
+    mcap::records::op::MESSAGE,
+    mcap::records::op::CHUNK,
+    mcap::records::op::METADATA,
+    mcap::records::op::DATA_END,
+];
+
+fn scan(
+    bytes: &[u8],
+    each: &mut dyn FnMut(&mcap::Message<'_>),
+    on_metadata: &mut dyn FnMut(mcap::records::Metadata),
+) {
     use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
@@ -473,32 +488,45 @@ pub fn read_messages(bytes: &[u8], mut each: impl FnMut(&mcap::Message<'_>)) {
             Ok(LinearReadEvent::Record { data, opcode }) => (opcode, data),
             Err(_) => break,
         };
-        match mcap::parse_record(opcode, data) {
-            Ok(mcap::records::Record::Chunk { header, data }) => {
-                let Some(content) = decompress_chunk(&header, &data) else {
-                    break;
-                };
-                let mut damaged = false;
-                for record in mcap::read::LinearReader::sans_magic(&content) {
-                    let taken = match record {
-                        Ok(record) => channels.take(record, &mut each),
-                        Err(_) => false,
-                    };
-                    if !taken {
-                        damaged = true;
-                        break;
-                    }
-                }
-                if damaged {
-                    break;
-                }
+        if opcode != mcap::records::op::CHUNK {
+            if !channels.take(opcode, data, each, on_metadata) {
+                break;
             }
-            Ok(record) => {
-                if !channels.take(record, &mut each) {
-                    break;
-                }
+            continue;
+        }
+        let Ok(mcap::records::Record::Chunk { header, data }) = mcap::parse_record(opcode, data)
+        else {
+            break;
+        };
+        let Some(content) = decompress_chunk(&header, &data) else {
+            break;
+        };
+        // The chunk's records: opcode, u64 length, body; each length checked against what is left.
+        let mut inner: &[u8] = &content;
+        let mut ok = true;
+        while !inner.is_empty() {
+            let Some(length) = inner
+                .get(1..9)
+                .and_then(|l| <[u8; 8]>::try_from(l).ok())
+                .map(u64::from_le_bytes)
+                .and_then(|l| usize::try_from(l).ok())
+                .filter(|&l| l <= inner.len() - 9)
+            else {
+                ok = false;
+                break;
+            };
+            let (record_opcode, body) = (inner[0], &inner[9..9 + length]);
+            inner = &inner[9 + length..];
+            // A chunk holds no chunk (and no data end).
+            if record_opcode == mcap::records::op::CHUNK
+                || !channels.take(record_opcode, body, each, on_metadata)
+            {
+                ok = false;
+                break;
             }
-            Err(_) => break,
+        }
+        if !ok {
+            break;
         }
     }
 }
@@ -530,14 +558,22 @@ struct ReadChannels {
 }
 
 impl ReadChannels {
-    /// Takes one record (a message goes to `each`); `false` when the reading ends here (the
-    /// data end).
+    /// Takes one record of `opcode` (a message goes to `each`, metadata to `on_metadata`);
+    /// `false` when the reading ends here (the data end, or a damaged record).
     fn take(
         &mut self,
-        record: mcap::records::Record<'_>,
-        each: &mut impl FnMut(&mcap::Message<'_>),
+        opcode: u8,
+        body: &[u8],
+        each: &mut dyn FnMut(&mcap::Message<'_>),
+        on_metadata: &mut dyn FnMut(mcap::records::Metadata),
     ) -> bool {
         use std::sync::Arc;
+        if !READ_OPCODES.contains(&opcode) {
+            return true;
+        }
+        let Ok(record) = mcap::parse_record(opcode, body) else {
+            return false;
+        };
         match record {
             mcap::records::Record::Schema { header, data } => {
                 let schema = mcap::Schema {
@@ -577,6 +613,7 @@ impl ReadChannels {
                     });
                 }
             }
+            mcap::records::Record::Metadata(metadata) => on_metadata(metadata),
             mcap::records::Record::DataEnd(_) => return false,
             _ => {}
         }
@@ -703,29 +740,20 @@ pub fn info(path: &Path) -> anyhow::Result<FileInfo> {
                     stream_key(topic, &message.channel, payload),
                 );
                 if let Some(previous) = last.insert(key, header.sequence)
-                    && header.sequence > previous + 1
+                    && header.sequence > previous.saturating_add(1)
                 {
-                    entry.gap_samples += header.sequence - previous - 1;
+                    entry.gap_samples = entry
+                        .gap_samples
+                        .saturating_add(header.sequence - previous - 1);
                 }
             }
         }
     })?;
     result.finished = finished;
     let bytes = std::fs::read(path)?;
-    if let Ok(reader) = mcap::read::LinearReader::new_with_options(
-        &bytes,
-        enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
-    ) {
-        for record in reader {
-            match record {
-                Ok(mcap::records::Record::Metadata(m)) if m.name == "reckon_salvage" => {
-                    result.salvaged = true
-                }
-                Ok(_) => {}
-                Err(_) => break,
-            }
-        }
-    }
+    result.salvaged = read_metadata(&bytes)
+        .iter()
+        .any(|m| m.name == "reckon_salvage");
     for topic in result.topics.values_mut() {
         let span = topic.last_s - topic.first_s;
         topic.rate_hz = if span > 0.0 {
@@ -905,6 +933,20 @@ mod tests {
         let mut messages = 0;
         super::read_messages(&bytes, |_| messages += 1);
         assert_eq!(messages, 0);
+    }
+
+    #[test]
+    fn a_short_attachment_record_is_skipped_not_a_panic() {
+        // Found by the mcap_readers fuzz target: mcap's parse_record slices an attachment's
+        // body before checking its length; the readers do not parse attachments at all.
+        let mut bytes = b"\x89MCAP0\r\n".to_vec();
+        bytes.push(0x09);
+        bytes.extend_from_slice(&3u64.to_le_bytes());
+        bytes.extend_from_slice(&[0, 0, 0]);
+        let mut messages = 0;
+        super::read_messages(&bytes, |_| messages += 1);
+        assert_eq!(messages, 0);
+        assert!(super::read_metadata(&bytes).is_empty());
     }
 
     #[test]
