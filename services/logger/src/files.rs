@@ -582,6 +582,15 @@ impl ReadChannels {
                     encoding: header.encoding,
                     data: std::borrow::Cow::Owned(data.into_owned()),
                 };
+                // An id defined again differently is damage (mcap's writer, in the salvage,
+                // panics on it).
+                if let Some(known) = self.schemas.get(&schema.id)
+                    && (known.name != schema.name
+                        || known.encoding != schema.encoding
+                        || known.data != schema.data)
+                {
+                    return false;
+                }
                 self.schemas.insert(schema.id, Arc::new(schema));
             }
             mcap::records::Record::Channel(channel) => {
@@ -600,6 +609,15 @@ impl ReadChannels {
                     message_encoding: channel.message_encoding,
                     metadata: channel.metadata,
                 };
+                if let Some(known) = self.channels.get(&channel.id)
+                    && (known.topic != channel.topic
+                        || known.message_encoding != channel.message_encoding
+                        || known.metadata != channel.metadata
+                        || known.schema.as_ref().map(|s| s.id)
+                            != channel.schema.as_ref().map(|s| s.id))
+                {
+                    return false;
+                }
                 self.channels.insert(channel.id, Arc::new(channel));
             }
             mcap::records::Record::Message { header, data } => {
