@@ -18,6 +18,7 @@ pub mod command;
 pub mod config;
 pub mod keys;
 pub mod rate;
+#[cfg(feature = "session")]
 pub mod session;
 pub mod swarm;
 pub mod wire;
