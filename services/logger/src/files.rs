@@ -967,6 +967,32 @@ mod tests {
         assert!(super::read_metadata(&bytes).is_empty());
     }
 
+    /// Every input the mcap_readers fuzz target crashed on (tests/data/fuzz-crashes): read,
+    /// scanned for metadata, summarised and salvaged without a panic.
+    #[test]
+    fn the_fuzzers_crashing_inputs_are_read_without_a_panic() {
+        let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fuzz-crashes");
+        let dir =
+            std::env::temp_dir().join(format!("reckon-logger-crashes-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir(&dir).unwrap();
+        let mut inputs = 0;
+        for entry in std::fs::read_dir(&data).unwrap().flatten() {
+            let bytes = std::fs::read(entry.path()).unwrap();
+            super::read_messages(&bytes, |_| {});
+            let _ = super::read_metadata(&bytes);
+            let path = dir.join("input.mcap");
+            std::fs::write(&path, &bytes).unwrap();
+            let _ = super::info(&path);
+            let active = dir.join("crashed.mcap.active");
+            std::fs::write(&active, &bytes).unwrap();
+            let _ = super::salvage(&active);
+            inputs += 1;
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(inputs >= 5, "only {inputs} inputs in {}", data.display());
+    }
+
     #[test]
     fn loss_records_parse_back() {
         assert_eq!(
