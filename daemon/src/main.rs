@@ -141,7 +141,7 @@ fn run(
     let config_source =
         reckond::overlay::ConfigSource::new(base_path, base_text, &state_dir, &run_dir)
             .map_err(anyhow::Error::msg)?;
-    if config_source.merged_text().is_some() {
+    if config_source.is_merged() {
         tracing::info!(
             "calibration override {} merged: services read {}",
             config_source.override_path().display(),

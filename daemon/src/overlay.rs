@@ -135,10 +135,9 @@ impl ConfigSource {
         &self.override_path
     }
 
-    /// The merged text, if an override applies (for validating it as a whole).
-    pub fn merged_text(&self) -> Option<String> {
-        self.merged_stamp
-            .map(|_| std::fs::read_to_string(&self.merged_path).unwrap_or_default())
+    /// Whether an override is merged (services read the merged copy).
+    pub fn is_merged(&self) -> bool {
+        self.merged_stamp.is_some()
     }
 
     /// Merges again when the override changed since the last merge. Returns a line for the
