@@ -168,7 +168,12 @@ pub struct Supervisor {
     node: IpcNode,
     status: TopicPublisher<DaemonStatus>,
     events: TopicPublisher<DaemonEvent>,
-    wheels: TopicPublisher<WheelSpeedCommand>,
+    /// Zero wheel commands during a safe stop; only then (the serial driver's own dead-man
+    /// latch counts the command publishers, and the daemon must not look like a controller).
+    wheels: Option<TopicPublisher<WheelSpeedCommand>>,
+    /// The latest clear (`SafeStop::cleared_at_ns`): a started service became ready or an
+    /// operator asked for a start.
+    cleared_at_ns: u64,
     /// The latch at the motors (`daemon/safe_stop`); the topic admits this one publisher.
     latch: TopicPublisher<reckon_ipc_types::SafeStop>,
     /// Why the latch is set (the failed service).
@@ -191,7 +196,6 @@ impl Supervisor {
         let node = IpcNode::new(&options.prefix, "reckond")?;
         let status = TopicPublisher::new(&node, registry::DAEMON_STATUS)?;
         let events = TopicPublisher::new(&node, registry::DAEMON_EVENTS)?;
-        let wheels = TopicPublisher::new(&node, registry::WHEEL_SPEEDS)?;
         let latch = TopicPublisher::new(&node, registry::SAFE_STOP).map_err(|error| {
             anyhow::anyhow!(
                 "{error:#}: another process holds the safe-stop latch of prefix {:?} (only the daemon may publish it)",
@@ -233,7 +237,8 @@ impl Supervisor {
             node,
             status,
             events,
-            wheels,
+            wheels: None,
+            cleared_at_ns: 0,
             latch,
             latch_cause: String::new(),
             next_latch_ns: 0,
@@ -558,6 +563,14 @@ impl Supervisor {
         match self.services[index].escalation {
             Escalation::SafeStop => {
                 self.safe_stop = true;
+                if self.wheels.is_none() {
+                    match TopicPublisher::new(&self.node, registry::WHEEL_SPEEDS) {
+                        Ok(wheels) => self.wheels = Some(wheels),
+                        Err(error) => tracing::warn!(
+                            "safe stop: no zero wheel commands ({error:#}); the latch stops the wheels"
+                        ),
+                    }
+                }
                 self.latch_cause = self.services[index].name.clone();
                 self.next_latch_ns = 0;
                 self.next_safe_stop_ns = 0;
@@ -588,6 +601,7 @@ impl Supervisor {
             } else {
                 ""
             }),
+            cleared_at_ns: self.cleared_at_ns,
             ..Default::default()
         };
         let _ = self.latch.publish(sample, now);
@@ -599,7 +613,9 @@ impl Supervisor {
             valid_until_ns: now + 2 * SAFE_STOP_PERIOD_NS,
             ..WheelSpeedCommand::default()
         };
-        let _ = self.wheels.publish(command, now);
+        if let Some(wheels) = self.wheels.as_mut() {
+            let _ = wheels.publish(command, now);
+        }
         self.next_safe_stop_ns = now + SAFE_STOP_PERIOD_NS;
     }
 
@@ -614,6 +630,9 @@ impl Supervisor {
         self.services[index].last_heartbeat_ns = now;
         if self.services[index].state == service_state::STARTING {
             self.services[index].state = service_state::RUNNING;
+            // Releases the serial driver's own dead-man latch (a controller is back).
+            self.cleared_at_ns = now;
+            self.next_latch_ns = 0;
             let latency = self.services[index]
                 .crash_detected_ns
                 .take()
@@ -809,8 +828,10 @@ impl Supervisor {
                 service.tracker.reset();
                 if self.safe_stop && service.escalation == Escalation::SafeStop {
                     self.safe_stop = false;
-                    self.next_latch_ns = 0;
+                    self.wheels = None;
                 }
+                self.cleared_at_ns = now;
+                self.next_latch_ns = 0;
                 let service = &mut self.services[index];
                 if service.process.is_some() {
                     if !restart {

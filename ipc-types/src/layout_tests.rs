@@ -190,7 +190,7 @@ fn sizes_and_alignments_are_pinned() {
             "SafeStop",
             size_of::<SafeStop>(),
             align_of::<SafeStop>(),
-            64,
+            72,
             8,
         ),
         (

@@ -760,7 +760,9 @@ wire_struct! {
     /// The safe-stop latch at the motors (`daemon/safe_stop`): published by the daemon alone
     /// (the topic admits one publisher), latched when it escalates a failure to a safe stop,
     /// cleared when the failed service is started again. While latched the serial driver
-    /// drives 0/0 and ignores every wheel command.
+    /// drives 0/0 and ignores every wheel command. The driver also latches by itself when its
+    /// dead-man fires with no wheel-command publisher left (the controller is gone); that latch
+    /// holds until `cleared_at_ns` passes the moment it was taken.
     #[type_name("reckon.SafeStop")]
     #[schema("reckon_msgs/msg/SafeStop")]
     pub struct SafeStop {
@@ -772,11 +774,15 @@ wire_struct! {
         pub reserved: [u8; 7],
         /// The service whose failure latched it; empty when not latched.
         pub cause: ServiceNameText,
+        /// The daemon's latest clear (monotonic ns): when a service it started became ready
+        /// or an operator asked to start one. Releases a dead-man latch taken before it.
+        pub cleared_at_ns: u64,
     }
     msg = "reckon_msgs/SampleHeader header
 uint8 latched
 uint8[7] reserved
 uint8[32] cause
+uint64 cleared_at_ns
 ";
 }
 

@@ -118,3 +118,83 @@ fn during_a_safe_stop_a_200_hz_wheel_command_flood_does_not_move_the_robot() {
     let (ok, stdout, _) = harness.reckon(&["status"]);
     assert!(ok && stdout.contains("SAFE STOP latched"), "{stdout}");
 }
+
+#[test]
+fn with_the_controller_gone_the_driver_latches_on_its_own_dead_man_until_a_start() {
+    let harness = Harness::new("dead_man_latch", Duration::from_secs(120));
+    let (_daemon, _config) = harness.start_shipped_stack(true);
+    let node = harness.node("stale");
+    let sensors = TopicSubscriber::<Create2Sensors>::new(
+        &node,
+        registry::CREATE2_SENSORS,
+        SubscriberOptions::LATEST,
+    )
+    .unwrap();
+    let truth =
+        TopicSubscriber::<SimTruth>::new(&node, registry::SIM_TRUTH, SubscriberOptions::LATEST)
+            .unwrap();
+    let latched = |want: u8| {
+        let mut last = Create2Sensors::default();
+        let reached = wait_until(Duration::from_secs(10), || {
+            if let Ok(Some(sample)) = sensors.latest() {
+                last = sample;
+            }
+            last.safe_stop_latched == want
+        });
+        (reached, last)
+    };
+    let (reached, last) = latched(0);
+    assert!(reached, "latched at start: {last:?}");
+
+    // The controller goes away: the driver's dead-man fires with nobody left to command it.
+    let (ok, stdout, stderr) = harness.reckon(&["stop", "heading-controller"]);
+    assert!(ok, "{stdout}{stderr}");
+    let (reached, last) = latched(1);
+    assert!(
+        reached,
+        "the driver did not latch after the controller left: {last:?}"
+    );
+
+    // A stale or stray publisher now cannot move the robot.
+    let mut before = None;
+    assert!(wait_until(Duration::from_secs(5), || {
+        before = truth.latest().unwrap().or(before);
+        before.is_some()
+    }));
+    let before = before.unwrap();
+    let mut wheels =
+        TopicPublisher::<WheelSpeedCommand>::new(&node, registry::WHEEL_SPEEDS).unwrap();
+    let flood_until = monotonic_ns() + 2_000_000_000;
+    let mut sent = 0u32;
+    while monotonic_ns() < flood_until {
+        let command = WheelSpeedCommand {
+            left_mm_s: 200,
+            right_mm_s: 200,
+            valid_until_ns: monotonic_ns() + 100_000_000,
+            ..WheelSpeedCommand::default()
+        };
+        wheels.publish(command, monotonic_ns()).unwrap();
+        sent += 1;
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    drop(wheels);
+    std::thread::sleep(Duration::from_millis(300));
+    let after = truth.latest().unwrap().unwrap_or(before);
+    let moved_m = (after.x_m - before.x_m).hypot(after.y_m - before.y_m);
+    eprintln!("{sent} wheel commands after the controller left moved the robot {moved_m:.4} m");
+    assert!(
+        moved_m < 0.01,
+        "the dead-man-latched robot moved {moved_m} m"
+    );
+    let status = harness.status().expect("status");
+    let ignored = status["safe_stop"]["commands_ignored"]
+        .as_u64()
+        .unwrap_or(0);
+    assert!(ignored > 100, "{ignored} of {sent} counted: {status}");
+
+    // An operator start brings the controller back and the daemon's clear releases the latch.
+    let (ok, stdout, stderr) = harness.reckon(&["start", "heading-controller"]);
+    assert!(ok, "{stdout}{stderr}");
+    let (reached, last) = latched(0);
+    assert!(reached, "the latch was not released by the start: {last:?}");
+}

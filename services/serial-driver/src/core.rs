@@ -16,8 +16,9 @@ pub enum DriveReason {
     Expired,
     /// A wheel has dropped: stopped until the wheels are down and a new command arrives.
     WheelDrop,
-    /// The daemon's safe stop is latched: stopped, every command ignored until it is cleared
-    /// and a new command arrives.
+    /// The safe stop is latched (by the daemon, or by the driver's own dead-man after the
+    /// controller went away): stopped, every command ignored until the daemon clears it and a
+    /// new command arrives.
     Latched,
 }
 
@@ -28,6 +29,8 @@ pub struct DriveArbiter {
     last: Option<(WheelSpeedCommand, u64)>,
     wheel_dropped: bool,
     latched: bool,
+    /// When the driver latched by itself (dead-man with no command publisher left).
+    own_latch_ns: Option<u64>,
     ignored_latched: u32,
 }
 
@@ -39,6 +42,7 @@ impl DriveArbiter {
             last: None,
             wheel_dropped: false,
             latched: false,
+            own_latch_ns: None,
             ignored_latched: 0,
         }
     }
@@ -46,7 +50,7 @@ impl DriveArbiter {
     /// A command arrived at `now_ns`. While the safe stop is latched it is ignored (and
     /// counted when it asked the wheels to move).
     pub fn on_command(&mut self, command: &WheelSpeedCommand, now_ns: u64) {
-        if self.latched {
+        if self.latched() {
             if command.left_mm_s != 0 || command.right_mm_s != 0 {
                 self.ignored_latched = self.ignored_latched.saturating_add(1);
             }
@@ -55,18 +59,47 @@ impl DriveArbiter {
         self.last = Some((*command, now_ns));
     }
 
-    /// The daemon's safe-stop latch. Latching forgets the last command, so after the latch is
-    /// cleared the robot stays stopped until a new command arrives.
-    pub fn on_latch(&mut self, latched: bool) {
+    /// The daemon's safe-stop latch and its latest clear. Latching forgets the last command,
+    /// so after the latch is cleared the robot stays stopped until a new command arrives. A
+    /// clear later than the driver's own latch releases that one too.
+    pub fn on_latch(&mut self, latched: bool, cleared_at_ns: u64) {
         if latched && !self.latched {
             self.last = None;
         }
         self.latched = latched;
+        if self.own_latch_ns.is_some_and(|since| cleared_at_ns > since) {
+            self.own_latch_ns = None;
+        }
     }
 
-    /// True while the safe stop is latched.
+    /// Called when the wheels would stop for the dead-man at `now_ns`: with nobody left to
+    /// command them (`command_publishers == 0`, the controller is gone) under a supervising
+    /// daemon, the driver latches by itself until the daemon clears it; a late command from a
+    /// stale process can then no longer move the robot.
+    pub fn on_orphaned(&mut self, now_ns: u64, command_publishers: usize, supervised: bool) {
+        if command_publishers == 0
+            && supervised
+            && self.own_latch_ns.is_none()
+            && self.dead_man_elapsed(now_ns)
+        {
+            self.own_latch_ns = Some(now_ns);
+            self.last = None;
+        }
+    }
+
+    fn dead_man_elapsed(&self, now_ns: u64) -> bool {
+        self.last
+            .is_some_and(|(_, received_ns)| now_ns.saturating_sub(received_ns) > self.dead_man_ns)
+    }
+
+    /// True while the safe stop is latched, by the daemon or by the driver's own dead-man.
     pub fn latched(&self) -> bool {
-        self.latched
+        self.latched || self.own_latch_ns.is_some()
+    }
+
+    /// True while the driver's own dead-man latch holds.
+    pub fn own_latch(&self) -> bool {
+        self.own_latch_ns.is_some()
     }
 
     /// Moving commands ignored while latched, since the driver started.
@@ -85,7 +118,7 @@ impl DriveArbiter {
 
     /// The wheel speeds (left, right) to send at `now_ns`, and why.
     pub fn wheel_speeds(&self, now_ns: u64) -> (i16, i16, DriveReason) {
-        if self.latched {
+        if self.latched() {
             return (0, 0, DriveReason::Latched);
         }
         if self.wheel_dropped {
@@ -110,7 +143,7 @@ impl DriveArbiter {
     /// When the current command stops being followed (dead-man or validity), if it is.
     pub fn next_deadline_ns(&self) -> Option<u64> {
         let (command, received_ns) = self.last?;
-        let dead_man = received_ns + self.dead_man_ns;
+        let dead_man = received_ns.saturating_add(self.dead_man_ns);
         Some(if command.valid_until_ns != 0 {
             dead_man.min(command.valid_until_ns)
         } else {
@@ -139,7 +172,7 @@ mod tests {
         let mut arbiter = DriveArbiter::new(250 * MS);
         arbiter.on_command(&command(200, 200, 0), 0);
         assert_eq!(arbiter.wheel_speeds(MS).2, DriveReason::Commanded);
-        arbiter.on_latch(true);
+        arbiter.on_latch(true, 0);
         assert_eq!(arbiter.wheel_speeds(2 * MS), (0, 0, DriveReason::Latched));
         for i in 0..200u64 {
             arbiter.on_command(&command(200, 200, 0), (3 + i) * MS);
@@ -153,12 +186,46 @@ mod tests {
         assert_eq!(arbiter.ignored_while_latched(), 200);
         assert_eq!(arbiter.next_deadline_ns(), None);
         // Cleared: still stopped until a new command arrives.
-        arbiter.on_latch(false);
+        arbiter.on_latch(false, 0);
         assert_eq!(arbiter.wheel_speeds(301 * MS).2, DriveReason::NoCommand);
         arbiter.on_command(&command(100, 100, 0), 302 * MS);
         assert_eq!(
             arbiter.wheel_speeds(303 * MS),
             (100, 100, DriveReason::Commanded)
+        );
+    }
+
+    #[test]
+    fn the_dead_man_latches_when_the_controller_is_gone_until_a_later_daemon_clear() {
+        let mut arbiter = DriveArbiter::new(250 * MS);
+        // Never commanded, or the controller still there, or no daemon: no latch.
+        arbiter.on_orphaned(1000 * MS, 0, true);
+        assert!(!arbiter.latched());
+        arbiter.on_command(&command(100, 100, 0), 1000 * MS);
+        arbiter.on_orphaned(1100 * MS, 0, true);
+        assert!(!arbiter.latched(), "the dead-man has not fired yet");
+        arbiter.on_orphaned(1300 * MS, 1, true);
+        arbiter.on_orphaned(1300 * MS, 0, false);
+        assert!(!arbiter.latched());
+        // The controller gone under a daemon: latched, a stale command is ignored and counted.
+        arbiter.on_orphaned(1300 * MS, 0, true);
+        assert!(arbiter.own_latch());
+        arbiter.on_command(&command(200, 200, 0), 1310 * MS);
+        assert_eq!(
+            arbiter.wheel_speeds(1320 * MS),
+            (0, 0, DriveReason::Latched)
+        );
+        assert_eq!(arbiter.ignored_while_latched(), 1);
+        // A clear from before the latch does not release it; a later one does.
+        arbiter.on_latch(false, 1200 * MS);
+        assert!(arbiter.latched());
+        arbiter.on_latch(false, 1400 * MS);
+        assert!(!arbiter.latched());
+        assert_eq!(arbiter.wheel_speeds(1410 * MS).2, DriveReason::NoCommand);
+        arbiter.on_command(&command(50, 50, 0), 1420 * MS);
+        assert_eq!(
+            arbiter.wheel_speeds(1430 * MS),
+            (50, 50, DriveReason::Commanded)
         );
     }
 

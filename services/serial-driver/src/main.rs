@@ -193,17 +193,16 @@ fn run(args: Args) -> anyhow::Result<()> {
                 if id.has_event_from(&latch_guard) || id.has_event_from(&tick) {
                     let drained = latch.drain(|sample| {
                         let latched = sample.latched == 1;
-                        if latched != arbiter.latched() {
-                            if latched {
-                                tracing::warn!(
-                                    "safe stop latched by the daemon ({} failed): wheels stopped, commands ignored",
-                                    sample.cause.as_str()
-                                );
-                            } else {
-                                tracing::info!("safe stop cleared by the daemon");
-                            }
+                        let was_latched = arbiter.latched();
+                        arbiter.on_latch(latched, sample.cleared_at_ns);
+                        if latched && !was_latched {
+                            tracing::warn!(
+                                "safe stop latched by the daemon ({} failed): wheels stopped, commands ignored",
+                                sample.cause.as_str()
+                            );
+                        } else if was_latched && !arbiter.latched() {
+                            tracing::info!("safe stop cleared by the daemon");
                         }
-                        arbiter.on_latch(latched);
                     });
                     if let Err(error) = drained {
                         failure = Some(error);
@@ -235,6 +234,15 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         let now = reckon_kit::monotonic_ns();
         arbiter.on_wheel_drop(shared.wheel_dropped.load(Ordering::Relaxed));
+        if arbiter.wheel_speeds(now).2 == DriveReason::DeadMan && !arbiter.latched() {
+            arbiter.on_orphaned(now, commands.publisher_count(), latch.publisher_count() > 0);
+            if arbiter.own_latch() {
+                tracing::warn!(
+                    "no wheel command for {} ms and no controller left: safe stop latched until the daemon starts one",
+                    config.dead_man_ms
+                );
+            }
+        }
         let (left, right, reason) = arbiter.wheel_speeds(now);
         shared.latched.store(arbiter.latched(), Ordering::Relaxed);
         shared

@@ -395,7 +395,11 @@ pub fn status(prefix: &Prefix, args: &StatusArgs) -> anyhow::Result<()> {
     );
     print_status_table(&status);
     if let Some((latched, cause, ignored)) = latch {
-        if latched {
+        if latched && cause == DEAD_MAN_CAUSE {
+            println!(
+                "SAFE STOP latched by the serial driver's dead-man (no controller left): the wheels are stopped; {ignored} wheel commands ignored. Starting a service (`reckon start heading-controller`) clears it."
+            );
+        } else if latched {
             println!(
                 "SAFE STOP latched ({cause} failed): the wheels are stopped; {ignored} wheel commands ignored. `reckon start {cause}` clears it."
             );
@@ -406,8 +410,13 @@ pub fn status(prefix: &Prefix, args: &StatusArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The cause shown when the serial driver latched by itself (its dead-man, no controller).
+pub const DEAD_MAN_CAUSE: &str = "dead-man";
+
 /// The safe-stop latch as the daemon publishes it and the serial driver holds it: (latched,
-/// cause, moving wheel commands the driver ignored), when the stack publishes them.
+/// cause, moving wheel commands the driver ignored), when the stack publishes them. Latched
+/// when either holds it; the cause is the failed service, or [`DEAD_MAN_CAUSE`] when the
+/// driver latched on its own dead-man.
 pub fn safe_stop_state(node: &IpcNode) -> Option<(bool, String, u32)> {
     use reckon_kit::topic::TopicReader;
     let latch = TopicReader::<reckon_ipc_types::SafeStop>::open_existing(
@@ -425,19 +434,26 @@ pub fn safe_stop_state(node: &IpcNode) -> Option<(bool, String, u32)> {
     // The history arrives shortly after connecting.
     let deadline = monotonic_ns() + 300_000_000;
     let mut state = None;
-    let mut ignored = None;
-    while monotonic_ns() < deadline && (state.is_none() || (sensors.is_some() && ignored.is_none()))
+    let mut driver = None;
+    while monotonic_ns() < deadline && (state.is_none() || (sensors.is_some() && driver.is_none()))
     {
         if let Ok(Some(sample)) = latch.latest() {
             state = Some((sample.latched == 1, sample.cause.as_str().to_string()));
         }
         if let Some(Ok(Some(sample))) = sensors.as_ref().map(|s| s.latest()) {
-            ignored = Some(sample.commands_ignored_latched);
+            driver = Some((
+                sample.safe_stop_latched == 1,
+                sample.commands_ignored_latched,
+            ));
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    let (latched, cause) = state?;
-    Some((latched, cause, ignored.unwrap_or(0)))
+    let (daemon_latched, cause) = state?;
+    let (driver_latched, ignored) = driver.unwrap_or((false, 0));
+    if !daemon_latched && driver_latched {
+        return Some((true, DEAD_MAN_CAUSE.to_string(), ignored));
+    }
+    Some((daemon_latched, cause, ignored))
 }
 
 /// The status as one JSON object.
