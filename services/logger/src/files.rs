@@ -421,9 +421,27 @@ pub fn for_each_message(path: &Path, each: impl FnMut(&mcap::Message<'_>)) -> an
     if bytes.len() < 8 || &bytes[..8] != b"\x89MCAP0\r\n" {
         bail!("{} is not an MCAP file (bad magic)", path.display());
     }
-    let finished = matches!(mcap::read::Summary::read(&bytes), Ok(Some(_)));
+    let finished = has_footer(&bytes);
     read_messages(&bytes, each);
     Ok(finished)
+}
+
+/// True when `bytes` end in a footer record and the closing magic: the writer finished the
+/// file. Checked by hand, not with `mcap::read::Summary::read`, which parses the summary
+/// section and slices out of bounds on a short attachment record in it (found by the
+/// `mcap_readers` fuzz target).
+pub fn has_footer(bytes: &[u8]) -> bool {
+    const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+    // opcode (1) + length (8) + summary_start (8) + summary_offset_start (8) + crc (4).
+    const FOOTER_BYTES: usize = 29;
+    let Some(footer_at) = bytes.len().checked_sub(MAGIC.len() + FOOTER_BYTES) else {
+        return false;
+    };
+    if footer_at < MAGIC.len() || !bytes.ends_with(MAGIC) {
+        return false;
+    }
+    let footer = &bytes[footer_at..footer_at + FOOTER_BYTES];
+    footer[0] == mcap::records::op::FOOTER && footer[1..9] == 20u64.to_le_bytes()
 }
 
 /// Longest record read, and longest chunk decompressed [bytes]: anything longer is damage (a
@@ -990,7 +1008,18 @@ mod tests {
             inputs += 1;
         }
         std::fs::remove_dir_all(&dir).unwrap();
-        assert!(inputs >= 5, "only {inputs} inputs in {}", data.display());
+        assert!(inputs >= 6, "only {inputs} inputs in {}", data.display());
+    }
+
+    #[test]
+    fn a_finished_file_has_its_footer_and_a_cut_one_does_not() {
+        let mut writer = mcap::Writer::new(std::io::Cursor::new(Vec::new())).unwrap();
+        writer.finish().unwrap();
+        let bytes = writer.into_inner().into_inner();
+        assert!(super::has_footer(&bytes));
+        assert!(!super::has_footer(&bytes[..bytes.len() - 1]));
+        assert!(!super::has_footer(&bytes[..16]));
+        assert!(!super::has_footer(b""));
     }
 
     #[test]
