@@ -2,7 +2,9 @@
 
 use clap::Parser;
 use reckon_kit::CommonArgs;
-use reckond::supervisor::{ChildSignals, LogSink, Options, SdNotify, Supervisor};
+use reckond::logsink::LogSink;
+use reckond::process::ChildSignals;
+use reckond::supervisor::{Options, Supervisor};
 use std::io::{Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
@@ -163,7 +165,6 @@ fn run(
         robot_id,
         enable: args.enable,
         log,
-        notify: SdNotify::from_env(),
     };
     let result = Supervisor::new(options)?.run(child_signals);
     // The supervisor's node is gone; with no node of the prefix left, neither is its segment.
