@@ -454,3 +454,44 @@ out = [{ topic = \"nope\" }]
     assert!(stderr.contains("compass.averaging"), "{stderr}");
     assert!(harness.status().is_none(), "nothing started");
 }
+
+/// The supervisor itself frozen for 3 s (SIGSTOP, as a debugger or an overloaded machine would
+/// do): on resume it blames nobody for the heartbeats it could not read, kills nothing, keeps
+/// running (the interrupted wait is no termination) and logs the stall.
+#[test]
+fn a_frozen_supervisor_blames_no_service_and_keeps_supervising() {
+    let harness = Harness::new("daemon_stall", Duration::from_secs(90));
+    let config = stack_config(&harness, "");
+    let daemon = start_daemon(&harness, &config);
+    let before = wait_running(&harness, "serial-driver");
+    wait_running(&harness, "simulator");
+    harness.signal(daemon, nix::sys::signal::Signal::SIGSTOP);
+    std::thread::sleep(Duration::from_secs(3));
+    harness.signal(daemon, nix::sys::signal::Signal::SIGCONT);
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(
+        harness
+            .wait_exit(daemon, Duration::from_millis(10))
+            .is_none(),
+        "the daemon ended after SIGCONT"
+    );
+    for service in ["simulator", "serial-driver"] {
+        let row = wait_running(&harness, service);
+        assert_eq!(
+            row["restarts"], 0,
+            "{service} was blamed for the stall: {row}"
+        );
+    }
+    assert_eq!(
+        harness.service_status("serial-driver").unwrap()["pid"],
+        before["pid"]
+    );
+    let log = std::fs::read_to_string(
+        harness
+            .dir
+            .join(format!("log/reckond-{}.log", harness.prefix)),
+    )
+    .unwrap_or_default();
+    assert!(log.contains("supervisor itself stalled for"), "{log}");
+    assert!(!log.contains("killing it"), "{log}");
+}

@@ -60,6 +60,13 @@ impl Prefix {
         let root_path = iceoryx2::prelude::Path::new(root_text.as_bytes())
             .map_err(|error| anyhow::anyhow!("iceoryx2 root {root_text}: {error:?}"))?;
         config.global.set_root_path(&root_path);
+        if std::env::var_os(crate::heartbeat::GENERATION_ENV).is_some() {
+            // Started by reckond, which removes dead nodes (off its loop) before it starts a
+            // service: a service need not list every node of the stack each time it creates or
+            // drops one of its own (two thirds of a restart's time).
+            config.global.node.cleanup_dead_nodes_on_creation = false;
+            config.global.node.cleanup_dead_nodes_on_destruction = false;
+        }
         Ok(config)
     }
 
@@ -165,10 +172,18 @@ pub fn waitset() -> anyhow::Result<WaitSet<Ipc>> {
 }
 
 /// Turns a WaitSet result into "keep going?": `false` on SIGTERM/SIGINT or a stop request.
+///
+/// iceoryx2 reports any interrupted wait (EINTR) as `Interrupt`, not only SIGINT: a SIGCONT
+/// after a SIGSTOP, a debugger or `strace` attaching. That is no reason to stop: the next wait
+/// reports a real SIGTERM/SIGINT as `TerminationRequest` (its handler records the signal).
 pub fn keep_running(result: Result<WaitSetRunResult, WaitSetRunError>) -> anyhow::Result<bool> {
     match result {
         Ok(WaitSetRunResult::AllEventsHandled) => Ok(true),
-        Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => {
+        Ok(WaitSetRunResult::Interrupt) => {
+            tracing::debug!("wait interrupted (EINTR); going on");
+            Ok(true)
+        }
+        Ok(WaitSetRunResult::TerminationRequest) => {
             tracing::info!("termination requested, stopping");
             Ok(false)
         }

@@ -197,7 +197,10 @@ pub fn restart_latency(bin_dir: &Path, kills: usize, idle_s: f64) -> anyhow::Res
     Ok(format!(
         "| restart latency, SIGKILL of reckon-serial-driver, backoff 0 | n | median | p99 | p99.9 | max |\n|---|---|---|---|---|---|\n{}\n\n\
 Measured by the daemon from the SIGCHLD of the killed process to the first heartbeat of the replacement \
-(published in its READY event and in `reckon status`).\n\n\
+(published in its READY event and in `reckon status`). The daemon's wait is deadline-driven and its \
+dead-node cleanup runs on a thread of its own, which a restart waits for (200 ms at most). The stack's \
+runtime dir is on tmpfs, as `/run/reckon` is on the robot (in a disk-backed /tmp, iceoryx2's fsyncs add \
+about 10 ms).\n\n\
 CPU over {idle_s:.0} s of the running stack (simulator streaming at 66.7 Hz, nothing driving), from /proc utime+stime (10 ms ticks):\n\n\
 | process | CPU (of one core) | RSS |\n|---|---|---|\n{}",
         summary.row("crash detected → replacement ready", "ms"),

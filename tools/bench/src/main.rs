@@ -121,9 +121,35 @@ fn machine() -> String {
     format!("{cpu}, {cores} cores, Linux {}", kernel.trim())
 }
 
+/// The benchmarks' stacks keep their runtime dirs on tmpfs, as the robot does (`/run/reckon`):
+/// in a disk-backed /tmp, iceoryx2's fsyncs add about 10 ms to every restart. Without an
+/// `XDG_RUNTIME_DIR` (root, CI), the bench runs itself again with a private one in /dev/shm
+/// (tmpfs everywhere; /run is a disk directory on some machines, this VM among them).
+fn run_on_tmpfs() -> anyhow::Result<()> {
+    use std::os::unix::process::CommandExt;
+    let set = |name: &str| std::env::var_os(name).is_some_and(|v| !v.is_empty());
+    if set("XDG_RUNTIME_DIR")
+        || set(reckon_kit::paths::RUN_DIR_ENV)
+        || !nix::unistd::geteuid().is_root()
+    {
+        return Ok(());
+    }
+    let dir = std::path::Path::new("/dev/shm/reckon-bench");
+    reckon_kit::paths::ensure_private_dir(dir, false)?;
+    let error = std::process::Command::new(std::env::current_exe()?)
+        .args(std::env::args_os().skip(1))
+        .env("XDG_RUNTIME_DIR", dir)
+        .exec();
+    Err(anyhow::anyhow!(
+        "re-running with XDG_RUNTIME_DIR={}: {error}",
+        dir.display()
+    ))
+}
+
 fn main() -> anyhow::Result<()> {
     reckon_kit::paths::restrict_umask();
     let args = Args::parse();
+    run_on_tmpfs()?;
     match args.command {
         Command::Accuracy => {
             let (table, met) = accuracy::report();
