@@ -40,6 +40,10 @@ pub const LATCH_PERIOD_NS: u64 = ms(500);
 pub const STALL_NS: u64 = ms(250);
 /// Longest a start waits for the dead-node cleanup of an earlier exit [ns].
 pub const CLEANUP_WAIT_NS: u64 = ms(200);
+/// During a shutdown, the pause after one service is gone before the next is stopped [ns]:
+/// two of the logger's 50 ms batches, so that it has read every sample the gone service used
+/// before their publishers go too (iceoryx2 drops a gone publisher's unread samples).
+pub const SHUTDOWN_SETTLE_NS: u64 = ms(100);
 
 /// A spawned process of a service.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -244,6 +248,8 @@ pub struct Lifecycle {
     next_watchdog_ns: u64,
     ready_sent: bool,
     shutdown: bool,
+    /// During a shutdown, when the last service stopped went (see [`SHUTDOWN_SETTLE_NS`]).
+    last_gone_ns: Option<u64>,
     exit_sent: bool,
     cleanup_ticket: u64,
     /// The cleanup a start waits for: (ticket, requested at).
@@ -292,6 +298,7 @@ impl Lifecycle {
             next_watchdog_ns: 0,
             ready_sent: false,
             shutdown: false,
+            last_gone_ns: None,
             exit_sent: false,
             cleanup_ticket: 0,
             cleanup_outstanding: None,
@@ -370,6 +377,9 @@ impl Lifecycle {
         }
         if let Some((_, since)) = self.cleanup_outstanding {
             next = next.min(since + CLEANUP_WAIT_NS);
+        }
+        if let Some(gone) = self.last_gone_ns.filter(|_| self.shutdown) {
+            next = next.min(gone + SHUTDOWN_SETTLE_NS);
         }
         for service in &self.services {
             let due = match &service.phase {
@@ -591,6 +601,9 @@ impl Lifecycle {
         self.out.push(Action::Cleanup {
             ticket: self.cleanup_ticket,
         });
+        if self.shutdown {
+            self.last_gone_ns = Some(now);
+        }
         self.after_exit(index, exit, now, now.saturating_sub(started_ns));
     }
 
@@ -999,7 +1012,8 @@ impl Lifecycle {
         }
     }
 
-    /// One service at a time, the last started first; the daemon exits when none is left.
+    /// One service at a time, the last started first, each [`SHUTDOWN_SETTLE_NS`] after the
+    /// one before it went; the daemon exits when none is left.
     fn advance_shutdown(&mut self, now: u64) {
         let next = self
             .order
@@ -1015,6 +1029,12 @@ impl Lifecycle {
             }
             return;
         };
+        if self
+            .last_gone_ns
+            .is_some_and(|gone| now < gone + SHUTDOWN_SETTLE_NS)
+        {
+            return;
+        }
         let service = &mut self.services[index];
         if let Phase::Starting(process) | Phase::Running(process) = service.phase {
             service.phase = Phase::Stopping {
@@ -1527,7 +1547,22 @@ mod tests {
                 .collect();
             assert_eq!(terms, [Target::Group(pids[position])], "stopping {name}");
             assert!(!actions.contains(&Action::Exit));
-            actions = rig.exit(name, Some(0), None);
+            let gone = rig.exit(name, Some(0), None);
+            if name == "a" {
+                actions = gone;
+                break;
+            }
+            // The next one waits for the logger to read what the gone one used.
+            assert!(
+                signals(&gone).iter().all(|(_, s)| *s != Signal::SIGTERM),
+                "{gone:?}"
+            );
+            assert!(
+                signals(&rig.advance(99))
+                    .iter()
+                    .all(|(_, s)| *s != Signal::SIGTERM)
+            );
+            actions = rig.advance(2);
         }
         assert!(actions.contains(&Action::Exit));
         assert_eq!(
