@@ -86,6 +86,37 @@ pub struct ServiceConfig {
     /// What to do when it fails for good; default: safe stop for the services that move the
     /// robot (serial-driver, odometry, heading-controller), none for the others.
     pub escalation: Option<Escalation>,
+    /// Scheduling policy: `other` (default), `batch`, `idle`, `fifo` or `rr`
+    /// ([`crate::scheduling`]); a realtime one the daemon may not grant falls back to `other`
+    /// with one warning.
+    #[serde(default)]
+    pub sched_policy: crate::scheduling::Policy,
+    /// Realtime priority 1..=99, for `fifo` and `rr` (the unit's `LimitRTPRIO=` caps it).
+    pub sched_priority: Option<i64>,
+    /// Nice value −20..=19, for `other` and `batch`.
+    pub nice: Option<i64>,
+    /// CPUs it may run on; default: all.
+    #[serde(default)]
+    pub cpus: Vec<i64>,
+    /// Lock its memory (`mlockall`) and pre-fault its stack: for the control path.
+    #[serde(default)]
+    pub lock_memory: bool,
+}
+
+/// The daemon's own scheduling (`[daemon]`); its children do not inherit it.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaemonSelf {
+    /// As a service's `sched_policy`.
+    #[serde(default)]
+    pub sched_policy: crate::scheduling::Policy,
+    /// As a service's `sched_priority`.
+    pub sched_priority: Option<i64>,
+    /// As a service's `nice`.
+    pub nice: Option<i64>,
+    /// As a service's `cpus`.
+    #[serde(default)]
+    pub cpus: Vec<i64>,
 }
 
 fn default_enabled() -> bool {
@@ -139,6 +170,8 @@ pub struct DaemonConfig {
     /// Default: the logs dir (`$LOGS_DIRECTORY`, else the stack's private runtime dir).
     #[serde(default)]
     pub log_dir: Option<PathBuf>,
+    /// The daemon's own scheduling.
+    pub daemon: Option<DaemonSelf>,
     /// Services by name.
     pub services: BTreeMap<String, ServiceConfig>,
     /// Settings of the serial driver, read by it when started with `--config {config}`.
@@ -161,6 +194,17 @@ pub struct DaemonConfig {
 pub const MOTION_SERVICES: &[&str] = &["serial-driver", "odometry", "heading-controller"];
 
 impl ServiceConfig {
+    /// Its scheduling (checked by [`validate`]; the default when the keys are wrong).
+    pub fn scheduling(&self) -> crate::scheduling::Scheduling {
+        crate::scheduling::Scheduling::new(
+            self.sched_policy,
+            self.sched_priority,
+            self.nice,
+            &self.cpus,
+        )
+        .unwrap_or_default()
+    }
+
     /// The escalation that applies.
     pub fn effective_escalation(&self, name: &str) -> Escalation {
         self.escalation
@@ -226,6 +270,16 @@ pub fn validate(loaded: Loaded<DaemonConfig>) -> Result<Validated, ConfigError> 
     {
         return Err(loaded.reject("robot_id", error));
     }
+    if let Some(daemon) = &config.daemon
+        && let Err((field, message)) = crate::scheduling::Scheduling::new(
+            daemon.sched_policy,
+            daemon.sched_priority,
+            daemon.nice,
+            &daemon.cpus,
+        )
+    {
+        return Err(loaded.reject(&format!("daemon.{field}"), message));
+    }
     for (name, service) in &config.services {
         let key = |field: &str| format!("services.{name}.{field}");
         if name.is_empty()
@@ -241,6 +295,14 @@ pub fn validate(loaded: Loaded<DaemonConfig>) -> Result<Validated, ConfigError> 
         }
         if service.command.trim().is_empty() {
             return Err(loaded.reject(&key("command"), "empty command"));
+        }
+        if let Err((field, message)) = crate::scheduling::Scheduling::new(
+            service.sched_policy,
+            service.sched_priority,
+            service.nice,
+            &service.cpus,
+        ) {
+            return Err(loaded.reject(&key(field), message));
         }
         if service.backoff_initial_ms > service.backoff_max_ms {
             return Err(loaded.reject(&key("backoff_initial_ms"), "larger than backoff_max_ms"));

@@ -9,6 +9,7 @@
 //! - [`process`]: how a service is spawned, and the SIGCHLD source;
 //! - [`cleaner`]: iceoryx2's dead-node cleanup, off the loop;
 //! - [`logsink`]: the daemon's log;
+//! - [`scheduling`]: each service's policy, priority, nice value and CPUs;
 //! - [`control`]: the request-response control API and its client (used by `reckon`).
 
 pub mod cleaner;
@@ -19,4 +20,5 @@ pub mod logsink;
 pub mod overlay;
 pub mod policy;
 pub mod process;
+pub mod scheduling;
 pub mod supervisor;

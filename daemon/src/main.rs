@@ -81,6 +81,20 @@ fn main() {
         );
         return;
     }
+    // The daemon's own scheduling, before any thread starts (its threads inherit it).
+    if let Some(daemon) = &config.config.daemon {
+        let scheduling = reckond::scheduling::Scheduling::new(
+            daemon.sched_policy,
+            daemon.sched_priority,
+            daemon.nice,
+            &daemon.cpus,
+        )
+        .unwrap_or_default();
+        match scheduling.apply_to_daemon() {
+            Ok(()) => tracing::info!("reckond runs at {}", scheduling.describe()),
+            Err(error) => tracing::warn!("{error}; running at other"),
+        }
+    }
     if let Err(error) = run(args, config, robot_id, child_signals) {
         eprintln!("reckond: {error:#}");
         std::process::exit(1);

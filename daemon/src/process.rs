@@ -90,10 +90,14 @@ impl Launcher {
                 reckon_kit::heartbeat::GENERATION_ENV,
                 generation.to_string(),
             )
+            .env(
+                reckon_kit::realtime::LOCK_MEMORY_ENV,
+                if service.lock_memory { "1" } else { "0" },
+            )
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
-        prepare_child(&mut command);
+        prepare_child(&mut command, service.scheduling().prepare());
         let mut child = command
             .spawn()
             .map_err(|error| format!("cannot start {}: {error}", program.display()))?;
@@ -123,14 +127,16 @@ impl Launcher {
     }
 }
 
-/// Puts a child in its own process group and makes it die with the daemon.
+/// Puts a child in its own process group, makes it die with the daemon and gives it its
+/// scheduling.
 #[allow(unsafe_code)]
-fn prepare_child(command: &mut Command) {
+fn prepare_child(command: &mut Command, scheduling: crate::scheduling::Prepared) {
     use std::os::unix::process::CommandExt;
     command.process_group(0);
     let daemon_pid = std::process::id() as i32;
     // SAFETY: the closure runs between fork and exec and calls only async-signal-safe
-    // functions (prctl, getppid, sigprocmask, _exit); it allocates nothing.
+    // functions (prctl, getppid, sigprocmask, sched_setscheduler, setpriority,
+    // sched_setaffinity, _exit); it allocates nothing.
     unsafe {
         command.pre_exec(move || {
             nix::sys::prctl::set_pdeathsig(Some(Signal::SIGKILL)).map_err(std::io::Error::from)?;
@@ -144,6 +150,7 @@ fn prepare_child(command: &mut Command) {
                 Some(&SigSet::empty()),
                 None,
             );
+            scheduling.apply_to_self();
             Ok(())
         });
     }

@@ -64,6 +64,10 @@ pub struct Supervisor {
     wheels: Option<TopicPublisher<WheelSpeedCommand>>,
     /// The latch at the motors (`daemon/safe_stop`); the topic admits this one publisher.
     latch: TopicPublisher<reckon_ipc_types::SafeStop>,
+    /// What each running process was granted (policy byte, priority, nice), for the status.
+    granted: HashMap<u32, (u8, u8, i8)>,
+    /// Services already warned that their scheduling was not granted.
+    sched_warned: std::collections::HashSet<String>,
     cleaner: CleanupRequests,
     /// Taken by [`Supervisor::run`] for its WaitSet.
     cleanup_answers: Option<CleanupAnswers>,
@@ -132,6 +136,8 @@ impl Supervisor {
             events,
             wheels: None,
             latch,
+            granted: HashMap::new(),
+            sched_warned: std::collections::HashSet::new(),
             cleaner,
             cleanup_answers: Some(cleanup_answers),
             log: options.log,
@@ -206,9 +212,42 @@ impl Supervisor {
                     (pid, 0, 0),
                     &format!("started {command_line}"),
                 );
+                self.check_scheduling(service, pid);
                 Input::Spawned { service, pid }
             }
             Err(message) => Input::SpawnFailed { service, message },
+        }
+    }
+
+    /// Reads back what the child was granted; warns once per service when it is not what its
+    /// table asks for (a realtime policy without the privilege for it falls back to `other`).
+    fn check_scheduling(&mut self, service: usize, pid: u32) {
+        let wanted = self.config.config.services[&self.names[service]].scheduling();
+        let Some((policy, priority, nice)) = crate::scheduling::effective(pid) else {
+            return;
+        };
+        self.granted.insert(pid, (policy.wire(), priority, nice));
+        let granted = (policy, priority, nice) == (wanted.policy, wanted.priority, wanted.nice);
+        if !granted && self.sched_warned.insert(self.names[service].clone()) {
+            let got = crate::scheduling::Scheduling {
+                policy,
+                priority,
+                nice,
+                cpus: Vec::new(),
+            };
+            let message = format!(
+                "asked for {}, runs at {}: {}",
+                wanted.describe(),
+                got.describe(),
+                crate::scheduling::realtime_limit_hint()
+            );
+            self.event(
+                event_kind::INFO,
+                log_level::WARNING,
+                Some(service),
+                (pid, 0, 0),
+                &message,
+            );
         }
     }
 
@@ -284,6 +323,11 @@ impl Supervisor {
         };
         for (slot, row) in status.rows.iter_mut().zip(self.core.rows(now)) {
             *slot = row;
+            if let Some(&(policy, priority, nice)) = self.granted.get(&row.pid) {
+                slot.sched_policy = policy;
+                slot.sched_priority = priority;
+                slot.nice = nice;
+            }
         }
         status.row_count = self.names.len().min(reckon_ipc_types::MAX_SERVICES) as u32;
         let _ = self.status.publish(status, now);
@@ -304,6 +348,7 @@ impl Supervisor {
             .collect();
         for (pid, status) in ended {
             self.children.remove(&pid);
+            self.granted.remove(&pid);
             self.feed(Input::Exited {
                 pid,
                 code: status.code(),

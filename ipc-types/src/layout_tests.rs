@@ -365,7 +365,10 @@ fn field_offsets_are_pinned() {
             ("last_exit_code", 56),
             ("last_exit_signal", 60),
             ("state", 64),
-            ("reserved", 65),
+            ("sched_policy", 65),
+            ("sched_priority", 66),
+            ("nice", 67),
+            ("reserved", 68),
         ]
     );
     assert_eq!(

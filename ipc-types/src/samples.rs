@@ -616,8 +616,15 @@ wire_struct! {
         pub last_exit_signal: i32,
         /// See [`service_state`].
         pub state: u8,
+        /// The scheduling policy the process runs with, read back after the spawn (see
+        /// [`sched_policy`]).
+        pub sched_policy: u8,
+        /// Its realtime priority (0 for the time-sharing policies).
+        pub sched_priority: u8,
+        /// Its nice value.
+        pub nice: i8,
         /// Zero.
-        pub reserved: [u8; 7],
+        pub reserved: [u8; 4],
     }
     msg = "uint8[32] name
 uint64 uptime_ms
@@ -627,8 +634,37 @@ uint32 restarts
 int32 last_exit_code
 int32 last_exit_signal
 uint8 state
-uint8[7] reserved
+uint8 sched_policy
+uint8 sched_priority
+int8 nice
+uint8[4] reserved
 ";
+}
+
+/// Values of [`ServiceStatusRow::sched_policy`].
+pub mod sched_policy {
+    /// `SCHED_OTHER`, time-sharing (also: not running).
+    pub const OTHER: u8 = 0;
+    /// `SCHED_BATCH`.
+    pub const BATCH: u8 = 1;
+    /// `SCHED_IDLE`.
+    pub const IDLE: u8 = 2;
+    /// `SCHED_FIFO`, realtime.
+    pub const FIFO: u8 = 3;
+    /// `SCHED_RR`, realtime.
+    pub const RR: u8 = 4;
+
+    /// A name for a policy byte.
+    pub fn name(value: u8) -> &'static str {
+        match value {
+            OTHER => "other",
+            BATCH => "batch",
+            IDLE => "idle",
+            FIFO => "fifo",
+            RR => "rr",
+            _ => "unknown",
+        }
+    }
 }
 
 /// Most services one daemon supervises.

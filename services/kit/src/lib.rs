@@ -23,6 +23,7 @@ pub mod node;
 pub mod paths;
 pub mod procfs;
 pub mod rate;
+pub mod realtime;
 pub mod service;
 pub mod signals;
 pub mod topic;

@@ -34,6 +34,7 @@ pub fn main<A: clap::Parser>(run: impl FnOnce(A) -> anyhow::Result<()>) {
     crate::paths::restrict_umask();
     crate::logging::init();
     let args = crate::cli::parse_or_exit::<A>();
+    crate::realtime::lock_memory_if_asked();
     if let Err(error) = run(args) {
         tracing::error!("{error:#}");
         std::process::exit(exit_code(&error));

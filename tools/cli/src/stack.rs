@@ -469,6 +469,9 @@ pub fn status_json(status: &DaemonStatus) -> serde_json::Value {
             "last_exit_code": row.last_exit_code,
             "last_exit_signal": row.last_exit_signal,
             "last_restart_latency_us": row.last_restart_latency_us,
+            "sched_policy": reckon_ipc_types::sched_policy::name(row.sched_policy),
+            "sched_priority": row.sched_priority,
+            "nice": row.nice,
         })).collect::<Vec<_>>(),
     })
 }
@@ -476,7 +479,7 @@ pub fn status_json(status: &DaemonStatus) -> serde_json::Value {
 /// The table of `reckon status`.
 pub fn print_status_table(status: &DaemonStatus) {
     println!(
-        "{:<20} {:<9} {:>7} {:>10} {:>8} {:>10} {:>12}",
+        "{:<20} {:<9} {:>7} {:>10} {:>8} {:>10} {:>12}  SCHED",
         "SERVICE", "STATE", "PID", "UPTIME_S", "RESTARTS", "LAST_EXIT", "RESTART_MS"
     );
     for row in status.rows() {
@@ -491,7 +494,7 @@ pub fn print_status_table(status: &DaemonStatus) {
             "-".into()
         };
         println!(
-            "{:<20} {:<9} {:>7} {:>10.1} {:>8} {:>10} {:>12}",
+            "{:<20} {:<9} {:>7} {:>10.1} {:>8} {:>10} {:>12}  {}",
             row.name.as_str(),
             service_state::name(row.state),
             if row.pid > 0 {
@@ -502,9 +505,25 @@ pub fn print_status_table(status: &DaemonStatus) {
             row.uptime_ms as f64 / 1000.0,
             row.restarts,
             last_exit,
-            latency
+            latency,
+            sched_text(row)
         );
     }
+}
+
+/// "fifo 40", "other", "batch nice 5"; "-" when not running.
+pub fn sched_text(row: &reckon_ipc_types::ServiceStatusRow) -> String {
+    if row.pid == 0 {
+        return "-".into();
+    }
+    let mut text = reckon_ipc_types::sched_policy::name(row.sched_policy).to_string();
+    if row.sched_priority > 0 {
+        text += &format!(" {}", row.sched_priority);
+    }
+    if row.nice != 0 {
+        text += &format!(" nice {}", row.nice);
+    }
+    text
 }
 
 #[derive(Debug, clap::Subcommand)]

@@ -202,7 +202,7 @@ impl Top {
         }
     }
 
-    fn service_rows(&self) -> Vec<[String; 8]> {
+    fn service_rows(&self) -> Vec<[String; 9]> {
         let Some(status) = &self.last_status else {
             return Vec::new();
         };
@@ -234,6 +234,7 @@ impl Top {
                     },
                     cpu,
                     rss,
+                    crate::stack::sched_text(row),
                 ]
             })
             .collect()
@@ -353,7 +354,7 @@ impl Top {
     }
 }
 
-const SERVICE_HEADER: [&str; 8] = [
+const SERVICE_HEADER: [&str; 9] = [
     "SERVICE",
     "STATE",
     "PID",
@@ -362,12 +363,13 @@ const SERVICE_HEADER: [&str; 8] = [
     "RESTART_MS",
     "CPU_%",
     "RSS_MIB",
+    "SCHED",
 ];
 const TOPIC_HEADER: [&str; 5] = ["TOPIC", "RATE_HZ", "AGE_MS", "GAPS", "PUBS"];
 
 fn plain(prefix: &Prefix, top: &Top) -> String {
     let mut out = format!("{}\n\n", top.title(prefix));
-    let widths8 = [20, 9, 8, 10, 9, 11, 7, 8];
+    let widths8 = [20, 9, 8, 10, 9, 11, 7, 8, 10];
     let line = |cells: &[String], widths: &[usize]| {
         cells
             .iter()
@@ -451,7 +453,7 @@ fn draw(frame: &mut ratatui::Frame<'_>, prefix: &Prefix, top: &Top) {
     frame.render_widget(
         Table::new(
             services.into_iter().map(Row::new),
-            [20, 9, 8, 10, 9, 11, 7, 8].map(Constraint::Length),
+            [20, 9, 8, 10, 9, 11, 7, 8, 10].map(Constraint::Length),
         )
         .header(Row::new(SERVICE_HEADER).style(bold))
         .block(Block::default().borders(Borders::ALL).title(" services ")),
