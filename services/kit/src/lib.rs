@@ -19,6 +19,7 @@ pub mod clock;
 pub mod config;
 pub mod heartbeat;
 pub mod logging;
+pub mod mapped;
 pub mod node;
 pub mod paths;
 pub mod procfs;

@@ -2,10 +2,12 @@
 //!
 //! The estimator's pure core: [`glitch`] (encoder gates), [`kinematics`] (corrected dead
 //! reckoning), [`ekf`] (compass fusion), [`estimator`] (the three together, checkpoints),
+//! [`checkpoint_file`] (the two-slot mapped checkpoint file),
 //! [`replay`] (recorded inputs through the estimator, compared bit for bit), [`umbmark`] (the
 //! calibration of the systematic errors from UMBmark squares).
 //! `main.rs` wires it to iceoryx2.
 
+pub mod checkpoint_file;
 pub mod ekf;
 pub mod estimator;
 pub mod glitch;

@@ -8,10 +8,10 @@ use iceoryx2::prelude::*;
 use reckon_ipc_types::{Compass, Create2Sensors, Pose, heartbeat_state, registry};
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
+use reckon_odometry::checkpoint_file::{self, CheckpointFile};
 use reckon_odometry::ekf::EkfParams;
-use reckon_odometry::estimator::{CHECKPOINT_BYTES, CalibrationPrior, Checkpoint, Estimator};
+use reckon_odometry::estimator::{CalibrationPrior, Checkpoint, Estimator};
 use reckon_odometry::glitch::GlitchParams;
-use std::os::unix::fs::FileExt;
 use std::path::PathBuf;
 
 /// Odometry estimator: corrected dead reckoning, glitch rejection, EKF with the compass.
@@ -47,7 +47,13 @@ fn main() {
     reckon_kit::service::main(|args: Args| run(&args));
 }
 
-fn restore(path: &PathBuf, fresh: bool, params: EkfParams, prior: CalibrationPrior) -> Checkpoint {
+/// The checkpoint to resume from and the file slot it came from (0 when none).
+fn restore(
+    path: &PathBuf,
+    fresh: bool,
+    params: EkfParams,
+    prior: CalibrationPrior,
+) -> (Checkpoint, usize) {
     let origin = Checkpoint {
         estimator: Estimator::with_prior(GlitchParams::default(), params, prior),
         next_dead_reckoning_sequence: 1,
@@ -55,11 +61,11 @@ fn restore(path: &PathBuf, fresh: bool, params: EkfParams, prior: CalibrationPri
     };
     if fresh {
         tracing::info!("starting at the origin (--fresh)");
-        return origin;
+        return (origin, 0);
     }
     match std::fs::read(path) {
-        Ok(bytes) => match Checkpoint::read(&bytes, GlitchParams::default(), params) {
-            Ok(mut checkpoint) => {
+        Ok(bytes) => match checkpoint_file::newest(&bytes, GlitchParams::default(), params) {
+            Ok((mut checkpoint, slot)) => {
                 if checkpoint.estimator.reconfigure(prior) {
                     let c = prior.calibration;
                     tracing::info!(
@@ -76,14 +82,14 @@ fn restore(path: &PathBuf, fresh: bool, params: EkfParams, prior: CalibrationPri
                     "resuming from checkpoint {}",
                     path.display()
                 );
-                checkpoint
+                (checkpoint, slot)
             }
             Err(error) => {
                 tracing::warn!(
                     "checkpoint {} unusable ({error}): starting at the origin",
                     path.display()
                 );
-                origin
+                (origin, 0)
             }
         },
         Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
@@ -91,14 +97,14 @@ fn restore(path: &PathBuf, fresh: bool, params: EkfParams, prior: CalibrationPri
                 "no checkpoint at {}: starting at the origin",
                 path.display()
             );
-            origin
+            (origin, 0)
         }
         Err(error) => {
             tracing::warn!(
                 "cannot read checkpoint {} ({error}): starting at the origin",
                 path.display()
             );
-            origin
+            (origin, 0)
         }
     }
 }
@@ -123,15 +129,15 @@ fn run(args: &Args) -> anyhow::Result<()> {
         "odometry calibration"
     );
     let first_start = std::env::var("RECKON_RESTART").is_ok_and(|n| n == "0");
-    let checkpoint = restore(
+    let (checkpoint, slot) = restore(
         &path,
         args.fresh || (args.fresh_on_first_start && first_start),
         params,
         prior,
     );
     let mut estimator = checkpoint.estimator;
-    let file = reckon_kit::paths::open_rw(&path)?;
-    file.set_len(CHECKPOINT_BYTES as u64)?;
+    // Mapped: each step's checkpoint is a memory copy, not a system call.
+    let mut file = CheckpointFile::open(&path, slot)?;
 
     let node = IpcNode::new(&prefix, "odometry")?;
     let sensors = TopicSubscriber::<Create2Sensors>::new(
@@ -166,10 +172,8 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let tick = waitset
         .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let mut buffer = [0u8; CHECKPOINT_BYTES];
     let mut failure: Option<anyhow::Error> = None;
     let mut last_input_ns = 0u64;
-    let mut checkpoint_error_logged = false;
 
     loop {
         let result = waitset.wait_and_process_once(|id| {
@@ -195,20 +199,11 @@ fn run(args: &Args) -> anyhow::Result<()> {
                         failure = Some(error);
                         return;
                     }
-                    Checkpoint {
+                    file.store(&Checkpoint {
                         estimator,
                         next_dead_reckoning_sequence: dead_reckoning.next_sequence(),
                         next_fused_sequence: fused.next_sequence(),
-                    }
-                    .write(&mut buffer);
-                    if let Err(error) = file.write_all_at(&buffer, 0)
-                        && !checkpoint_error_logged
-                    {
-                        tracing::error!(
-                            "checkpoint write failed: {error}; a restart would lose the pose"
-                        );
-                        checkpoint_error_logged = true;
-                    }
+                    });
                 });
                 if let Err(error) = drained {
                     failure = Some(error);
@@ -233,5 +228,11 @@ fn run(args: &Args) -> anyhow::Result<()> {
         }
     }
     let _ = heartbeat.beat(heartbeat_state::STOPPING);
+    if let Err(error) = file.sync() {
+        tracing::warn!(
+            "checkpoint {}: flushing at the stop: {error}",
+            path.display()
+        );
+    }
     Ok(())
 }
