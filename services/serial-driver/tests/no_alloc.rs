@@ -1,0 +1,86 @@
+//! The serial driver's per-frame work allocates nothing after warm-up: decoding the OI stream,
+//! arbitrating the wheel commands and encoding Drive Direct, counted by an allocator that
+//! counts this thread's allocations.
+#![allow(unsafe_code)]
+
+use reckon_ipc_types::WheelSpeedCommand;
+use reckon_serial_driver::core::DriveArbiter;
+use reckon_serial_driver::oi::{self, DRIVER_STREAM_IDS, PacketValues, StreamDecoder};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+struct Counting;
+
+// SAFETY: forwards to the system allocator; counting touches only a const-initialised
+// thread-local Cell (no allocation, no destructor).
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        // SAFETY: the caller's contract, passed on.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, pointer: *mut u8, layout: Layout) {
+        // SAFETY: as above.
+        unsafe { System.dealloc(pointer, layout) }
+    }
+    unsafe fn realloc(&self, pointer: *mut u8, layout: Layout, size: usize) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        // SAFETY: as above.
+        unsafe { System.realloc(pointer, layout, size) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(Cell::get)
+}
+
+#[test]
+fn a_frame_and_a_command_allocate_nothing() {
+    let mut values = PacketValues::default();
+    for &id in DRIVER_STREAM_IDS {
+        values.set(id, 7);
+    }
+    let mut frame = [0u8; 512];
+    let length = oi::encode_stream_frame(DRIVER_STREAM_IDS, &values, &mut frame);
+    let mut decoder = StreamDecoder::expecting(DRIVER_STREAM_IDS);
+    let mut arbiter = DriveArbiter::new(250_000_000);
+    let mut frames = 0u64;
+    let mut step = |i: u64, decoder: &mut StreamDecoder, arbiter: &mut DriveArbiter| {
+        let now = 1_000_000_000 + i * 15_000_000;
+        // The frame in two reads, as a serial port delivers it.
+        let (first, second) = frame[..length].split_at(length / 2);
+        decoder.push(first, |_| frames += 1);
+        decoder.push(second, |_| frames += 1);
+        arbiter.on_command(
+            &WheelSpeedCommand {
+                left_mm_s: 200,
+                right_mm_s: (i % 50) as i16,
+                valid_until_ns: now + 100_000_000,
+                ..WheelSpeedCommand::default()
+            },
+            now,
+        );
+        let (left, right, _) = arbiter.wheel_speeds(now + 1_000_000);
+        std::hint::black_box(oi::drive_direct(left, right));
+    };
+    for i in 1..=200 {
+        step(i, &mut decoder, &mut arbiter);
+    }
+    let before = allocations();
+    for i in 201..=5200 {
+        step(i, &mut decoder, &mut arbiter);
+    }
+    let during = allocations() - before;
+    assert!(frames >= 5200, "{frames} frames decoded");
+    assert_eq!(
+        during, 0,
+        "{during} allocations in 5000 frames after warm-up"
+    );
+}
