@@ -57,10 +57,17 @@ enum Command {
     },
     /// Control-loop latency: reckon's three hops against Unix sockets, Zenoh and bare
     /// iceoryx2 events.
+    ///
+    /// With `--load cpu`, every pipeline also runs with a CPU hog on every core (normal
+    /// priority), once at normal priority and once at the realtime priorities the shipped
+    /// configuration gives reckon's services (the comparison relays get the same).
     Loop {
         /// Loops to time per pipeline.
         #[arg(long, default_value_t = 2000)]
         samples: usize,
+        /// `cpu`: also run loaded (see above).
+        #[arg(long, value_enum)]
+        load: Option<pipeline::Load>,
     },
     /// CPU and memory of the whole stack, growth with watching tools, the logger at 10×.
     Cost {
@@ -90,6 +97,9 @@ enum Command {
     /// (internal) A tool that subscribes to every topic and drains it.
     #[command(hide = true)]
     Watch,
+    /// (internal) Spins one core until killed (the CPU hog of `loop --load cpu`).
+    #[command(hide = true)]
+    Hog,
     /// Every benchmark; writes the Markdown report.
     All {
         /// Where to write the report.
@@ -124,7 +134,8 @@ fn machine() -> String {
 /// The benchmarks' stacks keep their runtime dirs on tmpfs, as the robot does (`/run/reckon`):
 /// in a disk-backed /tmp, iceoryx2's fsyncs add about 10 ms to every restart. Without an
 /// `XDG_RUNTIME_DIR` (root, CI), the bench runs itself again with a private one in /dev/shm
-/// (tmpfs everywhere; /run is a disk directory on some machines, this VM among them).
+/// (tmpfs everywhere; /run is a disk directory on some machines, this VM among them). The
+/// name is short: iceoryx2 puts the prefix into socket paths under it.
 fn run_on_tmpfs() -> anyhow::Result<()> {
     use std::os::unix::process::CommandExt;
     let set = |name: &str| std::env::var_os(name).is_some_and(|v| !v.is_empty());
@@ -134,7 +145,7 @@ fn run_on_tmpfs() -> anyhow::Result<()> {
     {
         return Ok(());
     }
-    let dir = std::path::Path::new("/dev/shm/reckon-bench");
+    let dir = std::path::Path::new("/dev/shm/rkb");
     reckon_kit::paths::ensure_private_dir(dir, false)?;
     let error = std::process::Command::new(std::env::current_exe()?)
         .args(std::env::args_os().skip(1))
@@ -172,7 +183,12 @@ fn main() -> anyhow::Result<()> {
         Command::Restart { kills, idle_s } => {
             println!("{}", daemon::restart_latency(&bin_dir(), kills, idle_s)?)
         }
-        Command::Loop { samples } => println!("{}", pipeline::loop_report(&bin_dir(), samples)?),
+        Command::Loop { samples, load } => {
+            println!("{}", pipeline::loop_report(&bin_dir(), samples)?);
+            if load.is_some() {
+                println!("\n{}", pipeline::loaded_report(&bin_dir(), samples)?);
+            }
+        }
         Command::Cost { seconds, samples } => {
             println!("{}", cost::report(&bin_dir(), seconds, samples)?)
         }
@@ -180,6 +196,7 @@ fn main() -> anyhow::Result<()> {
         Command::Foxglove { seconds } => println!("{}", foxglove::report(&bin_dir(), seconds)?),
         Command::Relay(args) => pipeline::relay(&args)?,
         Command::Watch => pipeline::watch()?,
+        Command::Hog => pipeline::hog(),
         Command::All { write } => {
             eprintln!("[0/3] estimator accuracy and step time");
             let (accuracy_table, accuracy_met) = accuracy::report();

@@ -36,6 +36,105 @@ pub const HOP_BYTES: [usize; 3] = [
 /// Time between loop iterations: the Create 2's stream period.
 const PERIOD: Duration = Duration::from_millis(15);
 
+/// A load for `loop --load`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Load {
+    /// A busy loop on every core, at normal priority.
+    Cpu,
+}
+
+/// Whether the pipelines' processes run at realtime priorities (see [`realtime`]).
+static REALTIME: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Gives `command`'s process SCHED_FIFO `priority` when the run is a realtime one: reckon's
+/// shipped priorities (driver 40, estimator 39, controller 38), the comparison relays the same
+/// by hop, so that both sides compete with the load alike.
+fn realtime(command: &mut Command, priority: i32) -> &mut Command {
+    if REALTIME.load(std::sync::atomic::Ordering::Relaxed) {
+        use std::os::unix::process::CommandExt;
+        #[allow(unsafe_code)]
+        // SAFETY: the closure only makes one system call between fork and exec.
+        unsafe {
+            command.pre_exec(move || {
+                let param = libc::sched_param {
+                    sched_priority: priority,
+                };
+                if libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+    }
+    command
+}
+
+/// This thread at SCHED_FIFO `priority` for a realtime run (it plays the serial driver's
+/// ends); back to normal on drop.
+struct ThisThreadRealtime(bool);
+
+impl ThisThreadRealtime {
+    fn raise(priority: i32) -> anyhow::Result<Self> {
+        if !REALTIME.load(std::sync::atomic::Ordering::Relaxed) {
+            return Ok(Self(false));
+        }
+        set_this_thread(libc::SCHED_FIFO, priority)?;
+        Ok(Self(true))
+    }
+}
+
+impl Drop for ThisThreadRealtime {
+    fn drop(&mut self) {
+        if self.0 {
+            let _ = set_this_thread(libc::SCHED_OTHER, 0);
+        }
+    }
+}
+
+#[allow(unsafe_code)]
+fn set_this_thread(policy: libc::c_int, priority: i32) -> anyhow::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: a system call on the calling thread with a pointer to a local.
+    if unsafe { libc::sched_setscheduler(0, policy, &param) } != 0 {
+        anyhow::bail!(
+            "SCHED_FIFO {priority}: {} (needs root or RLIMIT_RTPRIO)",
+            std::io::Error::last_os_error()
+        );
+    }
+    Ok(())
+}
+
+/// The body of `reckon-bench hog`: spin until killed.
+pub fn hog() {
+    let mut x = 0u64;
+    loop {
+        x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+    }
+}
+
+/// A CPU hog on every core, at normal priority, for as long as the result lives.
+fn start_hogs() -> anyhow::Result<Children> {
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let exe = std::env::current_exe()?;
+    let mut hogs = Children(Vec::new());
+    for _ in 0..cores {
+        hogs.0.push(Command::new(&exe).arg("hog").spawn()?);
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    Ok(hogs)
+}
+
+/// Missed periods of a loop run: answers later than one period, and loops never answered.
+fn missed(latencies_us: &[f64], loops: usize) -> usize {
+    let late = latencies_us
+        .iter()
+        .filter(|&&us| us > PERIOD.as_secs_f64() * 1e6)
+        .count();
+    late + loops.saturating_sub(latencies_us.len())
+}
+
 /// A transport for the comparison relays.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Transport {
@@ -167,8 +266,13 @@ impl LoopRun {
         services.push(("reckon-odometry", vec!["--checkpoint", &checkpoint]));
         services.push(("reckon-heading-controller", vec!["--stale-pose-ms", "100"]));
         for (name, args) in services {
+            let priority = match name {
+                "reckon-serial-driver" => 40,
+                "reckon-odometry" => 39,
+                _ => 38,
+            };
             run.children.0.push(
-                Command::new(bin_dir.join(name))
+                realtime(&mut Command::new(bin_dir.join(name)), priority)
                     .args(args)
                     .env("RECKON_PREFIX", &run.prefix)
                     .env("RUST_LOG", "warn")
@@ -307,6 +411,7 @@ pub fn reckon_three_hops(
     watchers: usize,
 ) -> anyhow::Result<Summary> {
     let run = LoopRun::start(bin_dir, "hops", watchers, None)?;
+    let _driver = ThisThreadRealtime::raise(40)?;
     let node = IpcNode::new(&Prefix::new(&run.prefix)?, "bench")?;
     let mut sensors = TopicPublisher::<Create2Sensors>::new(&node, registry::CREATE2_SENSORS)?;
     let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT)?;
@@ -371,7 +476,11 @@ pub fn reckon_three_hops(
         "only {} of {samples} loops came back",
         latencies.len()
     );
-    Ok(summarise(&mut latencies))
+    let missed = missed(&latencies, samples);
+    Ok(Summary {
+        missed,
+        ..summarise(&mut latencies)
+    })
 }
 
 /// Where relay `hop` (1 or 2) of a run reads and writes.
@@ -508,8 +617,9 @@ pub fn three_hops(transport: Transport, samples: usize) -> anyhow::Result<Summar
     // Zenoh ports: a block of three from the pid, away from the well-known 7447.
     let port = 20_000 + (std::process::id() % 10_000) as u16 * 3;
     let exe = std::env::current_exe()?;
+    let _source = ThisThreadRealtime::raise(40)?;
     let spawn = |hop: usize| {
-        Command::new(&exe)
+        realtime(&mut Command::new(&exe), 40 - hop as i32)
             .args(["relay", "--transport"])
             .arg(format!("{transport:?}").to_lowercase())
             .args(["--hop", &hop.to_string(), "--run", &run])
@@ -588,7 +698,11 @@ pub fn three_hops(transport: Transport, samples: usize) -> anyhow::Result<Summar
         "only {} of {samples} messages came back",
         latencies.len()
     );
-    Ok(summarise(&mut latencies))
+    let missed = missed(&latencies, samples);
+    Ok(Summary {
+        missed,
+        ..summarise(&mut latencies)
+    })
 }
 
 fn zenoh_source(
@@ -697,5 +811,46 @@ The driver, estimator and controller used {services_cpu:.2} % of one core togeth
         vs(&floor, "(c) iceoryx2 events"),
         reckon.median / 3.0,
         floor.median / 3.0,
+    ))
+}
+
+/// The Markdown section of `loop --load cpu`: every pipeline idle, with a CPU hog on every core
+/// at normal priority, and with the hog while the pipeline runs at realtime priorities.
+pub fn loaded_report(bin_dir: &Path, samples: usize) -> anyhow::Result<String> {
+    let mut rows = Vec::new();
+    for (condition, hog, rt) in [
+        ("idle", false, false),
+        ("CPU hog on every core", true, false),
+        ("CPU hog on every core, pipeline at SCHED_FIFO", true, true),
+    ] {
+        REALTIME.store(rt, std::sync::atomic::Ordering::Relaxed);
+        let _hogs = if hog { Some(start_hogs()?) } else { None };
+        eprintln!("  {condition}: reckon three hops");
+        let reckon = reckon_three_hops(bin_dir, samples, 0)?;
+        let mut results = vec![("reckon, three hops (real estimator and controller)", reckon)];
+        for (name, transport) in [
+            ("(a) Unix domain datagram sockets", Transport::Uds),
+            ("(b) Zenoh, peer mode, TCP loopback", Transport::Zenoh),
+            ("(c) bare iceoryx2 events", Transport::Event),
+        ] {
+            eprintln!("  {condition}: {name}");
+            results.push((name, three_hops(transport, samples)?));
+        }
+        for (name, s) in results {
+            rows.push(format!(
+                "| {name} | {condition} | {} | {:.1} µs | {:.1} µs | {:.1} µs | {:.1} µs | {} |",
+                s.count, s.median, s.p99, s.p999, s.max, s.missed
+            ));
+        }
+    }
+    REALTIME.store(false, std::sync::atomic::Ordering::Relaxed);
+    Ok(format!(
+        "| pipeline, three hops | condition | n | p50 | p99 | p99.9 | max | missed periods |\n\
+|---|---|---|---|---|---|---|---|\n{}\n\n\
+The hog is one busy process per core at normal priority. A missed period is a loop whose answer \
+came after the next sensor frame was due (15 ms), or never. At SCHED_FIFO the services run at the \
+shipped priorities (driver 40, estimator 39, controller 38; this process plays the driver's ends \
+at 40) and the comparison relays at the same priorities by hop.",
+        rows.join("\n")
     ))
 }

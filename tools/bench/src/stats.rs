@@ -13,6 +13,9 @@ pub struct Summary {
     pub p999: f64,
     /// Largest.
     pub max: f64,
+    /// Missed periods, when the caller counts them: loops whose answer came after the next
+    /// sensor frame was due (15 ms), or never.
+    pub missed: usize,
 }
 
 /// Summarises `values` (any order).
@@ -31,6 +34,7 @@ pub fn summarise(values: &mut [f64]) -> Summary {
         p99: at(0.99),
         p999: at(0.999),
         max: at(1.0),
+        missed: 0,
     }
 }
 
