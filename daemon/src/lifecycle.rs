@@ -110,6 +110,16 @@ impl Phase {
         }
     }
 
+    /// Asked to stop at `now` (SIGTERM just sent); started again once gone when `restart`.
+    fn stopping(process: Process, now: u64, restart: bool) -> Self {
+        Phase::Stopping {
+            process,
+            since_ns: now,
+            restart,
+            killed: false,
+        }
+    }
+
     fn process_mut(&mut self) -> Option<&mut Process> {
         match self {
             Phase::Starting(p) | Phase::Running(p) | Phase::Killed(p) => Some(p),
@@ -446,6 +456,12 @@ impl Lifecycle {
 
     fn signal(&mut self, target: Target, signal: Signal) {
         self.out.push(Action::Signal { target, signal });
+    }
+
+    /// SIGCONT (a fault-injected SIGSTOP would hold the SIGTERM) and SIGTERM to the group.
+    fn terminate(&mut self, pid: u32) {
+        self.signal(Target::Group(pid), Signal::SIGCONT);
+        self.signal(Target::Group(pid), Signal::SIGTERM);
     }
 
     fn reply(&mut self, ok: bool, message: impl Into<String>) {
@@ -877,14 +893,8 @@ impl Lifecycle {
                 match &mut service.phase {
                     Phase::Starting(process) | Phase::Running(process) => {
                         let process = *process;
-                        service.phase = Phase::Stopping {
-                            process,
-                            since_ns: now,
-                            restart: false,
-                            killed: false,
-                        };
-                        self.signal(Target::Group(process.pid), Signal::SIGCONT);
-                        self.signal(Target::Group(process.pid), Signal::SIGTERM);
+                        service.phase = Phase::stopping(process, now, false);
+                        self.terminate(process.pid);
                     }
                     Phase::Stopping { restart, .. } => *restart = false,
                     Phase::Killed(_) => {}
@@ -963,14 +973,8 @@ impl Lifecycle {
                     };
                     return self.reply(true, format!("{name} is {verb} (pid {})", process.pid));
                 }
-                service.phase = Phase::Stopping {
-                    process,
-                    since_ns: now,
-                    restart: true,
-                    killed: false,
-                };
-                self.signal(Target::Group(process.pid), Signal::SIGCONT);
-                self.signal(Target::Group(process.pid), Signal::SIGTERM);
+                service.phase = Phase::stopping(process, now, true);
+                self.terminate(process.pid);
             }
             Phase::Stopping { restart: again, .. } => *again = true,
             // Dying already: its exit restarts it (it is wanted).
@@ -1037,14 +1041,8 @@ impl Lifecycle {
         }
         let service = &mut self.services[index];
         if let Phase::Starting(process) | Phase::Running(process) = service.phase {
-            service.phase = Phase::Stopping {
-                process,
-                since_ns: now,
-                restart: false,
-                killed: false,
-            };
-            self.signal(Target::Group(process.pid), Signal::SIGCONT);
-            self.signal(Target::Group(process.pid), Signal::SIGTERM);
+            service.phase = Phase::stopping(process, now, false);
+            self.terminate(process.pid);
         }
     }
 }

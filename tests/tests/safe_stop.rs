@@ -9,6 +9,47 @@ use reckon_kit::{TopicPublisher, TopicSubscriber, monotonic_ns};
 use reckon_tests::{Harness, wait_until};
 use std::time::Duration;
 
+/// Publishes moving wheel commands at about 200 Hz for `seconds` from a publisher of its own
+/// (dropped after), waits for the robot to settle; returns how many were sent and how far the
+/// simulated robot moved [m] (truth).
+fn flood(
+    node: &reckon_kit::IpcNode,
+    truth: &TopicSubscriber<SimTruth>,
+    seconds: u64,
+) -> (u32, f64) {
+    let mut before = None;
+    assert!(wait_until(Duration::from_secs(5), || {
+        before = truth.latest().unwrap().or(before);
+        before.is_some()
+    }));
+    let before = before.unwrap();
+    let mut wheels =
+        TopicPublisher::<WheelSpeedCommand>::new(node, registry::WHEEL_SPEEDS).unwrap();
+    let flood_until = monotonic_ns() + seconds * 1_000_000_000;
+    let mut sent = 0u32;
+    while monotonic_ns() < flood_until {
+        let command = WheelSpeedCommand {
+            left_mm_s: 200,
+            right_mm_s: 200,
+            valid_until_ns: monotonic_ns() + 100_000_000,
+            ..WheelSpeedCommand::default()
+        };
+        wheels.publish(command, monotonic_ns()).unwrap();
+        sent += 1;
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    drop(wheels);
+    std::thread::sleep(Duration::from_millis(300));
+    let mut after = before;
+    assert!(wait_until(Duration::from_secs(2), || {
+        truth.latest().unwrap().is_some_and(|t| {
+            after = t;
+            true
+        })
+    }));
+    (sent, (after.x_m - before.x_m).hypot(after.y_m - before.y_m))
+}
+
 #[test]
 fn during_a_safe_stop_a_200_hz_wheel_command_flood_does_not_move_the_robot() {
     let harness = Harness::new("safe_stop_latch", Duration::from_secs(120));
@@ -70,36 +111,7 @@ fn during_a_safe_stop_a_200_hz_wheel_command_flood_does_not_move_the_robot() {
         "a second publisher of the safe-stop latch was admitted"
     );
 
-    let mut before = None;
-    assert!(wait_until(Duration::from_secs(5), || {
-        before = truth.latest().unwrap().or(before);
-        before.is_some()
-    }));
-    let before = before.unwrap();
-    let mut wheels =
-        TopicPublisher::<WheelSpeedCommand>::new(&node, registry::WHEEL_SPEEDS).unwrap();
-    let flood_until = monotonic_ns() + 3_000_000_000;
-    let mut sent = 0u32;
-    while monotonic_ns() < flood_until {
-        let command = WheelSpeedCommand {
-            left_mm_s: 200,
-            right_mm_s: 200,
-            valid_until_ns: monotonic_ns() + 100_000_000,
-            ..WheelSpeedCommand::default()
-        };
-        wheels.publish(command, monotonic_ns()).unwrap();
-        sent += 1;
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    std::thread::sleep(Duration::from_millis(300));
-    let mut after = before;
-    assert!(wait_until(Duration::from_secs(2), || {
-        truth.latest().unwrap().is_some_and(|t| {
-            after = t;
-            true
-        })
-    }));
-    let moved_m = (after.x_m - before.x_m).hypot(after.y_m - before.y_m);
+    let (sent, moved_m) = flood(&node, &truth, 3);
     eprintln!(
         "{sent} wheel commands at ~200 Hz during the safe stop moved the robot {moved_m:.4} m"
     );
@@ -156,31 +168,7 @@ fn with_the_controller_gone_the_driver_latches_on_its_own_dead_man_until_a_start
     );
 
     // A stale or stray publisher now cannot move the robot.
-    let mut before = None;
-    assert!(wait_until(Duration::from_secs(5), || {
-        before = truth.latest().unwrap().or(before);
-        before.is_some()
-    }));
-    let before = before.unwrap();
-    let mut wheels =
-        TopicPublisher::<WheelSpeedCommand>::new(&node, registry::WHEEL_SPEEDS).unwrap();
-    let flood_until = monotonic_ns() + 2_000_000_000;
-    let mut sent = 0u32;
-    while monotonic_ns() < flood_until {
-        let command = WheelSpeedCommand {
-            left_mm_s: 200,
-            right_mm_s: 200,
-            valid_until_ns: monotonic_ns() + 100_000_000,
-            ..WheelSpeedCommand::default()
-        };
-        wheels.publish(command, monotonic_ns()).unwrap();
-        sent += 1;
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    drop(wheels);
-    std::thread::sleep(Duration::from_millis(300));
-    let after = truth.latest().unwrap().unwrap_or(before);
-    let moved_m = (after.x_m - before.x_m).hypot(after.y_m - before.y_m);
+    let (sent, moved_m) = flood(&node, &truth, 2);
     eprintln!("{sent} wheel commands after the controller left moved the robot {moved_m:.4} m");
     assert!(
         moved_m < 0.01,

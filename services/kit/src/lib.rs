@@ -13,6 +13,7 @@
 //!
 //! Services wait on a `WaitSet` (see [`node::waitset`]), never by polling.
 
+pub mod alloc_count;
 pub mod build_info;
 pub mod cli;
 pub mod clock;

@@ -1,45 +1,14 @@
 //! The serial driver's per-frame work allocates nothing after warm-up: decoding the OI stream,
-//! arbitrating the wheel commands and encoding Drive Direct, counted by an allocator that
-//! counts this thread's allocations.
-#![allow(unsafe_code)]
+//! arbitrating the wheel commands and encoding Drive Direct, counted by
+//! `reckon_kit::alloc_count`.
 
 use reckon_ipc_types::WheelSpeedCommand;
+use reckon_kit::alloc_count::{Counting, allocations};
 use reckon_serial_driver::core::DriveArbiter;
 use reckon_serial_driver::oi::{self, DRIVER_STREAM_IDS, PacketValues, StreamDecoder};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-struct Counting;
-
-// SAFETY: forwards to the system allocator; counting touches only a const-initialised
-// thread-local Cell (no allocation, no destructor).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-        // SAFETY: the caller's contract, passed on.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, pointer: *mut u8, layout: Layout) {
-        // SAFETY: as above.
-        unsafe { System.dealloc(pointer, layout) }
-    }
-    unsafe fn realloc(&self, pointer: *mut u8, layout: Layout, size: usize) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-        // SAFETY: as above.
-        unsafe { System.realloc(pointer, layout, size) }
-    }
-}
 
 #[global_allocator]
 static ALLOCATOR: Counting = Counting;
-
-fn allocations() -> u64 {
-    ALLOCATIONS.with(Cell::get)
-}
 
 #[test]
 fn a_frame_and_a_command_allocate_nothing() {
