@@ -114,9 +114,7 @@ pub struct DaemonSelf {
     pub sched_priority: Option<i64>,
     /// As a service's `nice`.
     pub nice: Option<i64>,
-    /// As a service's `cpus`.
-    #[serde(default)]
-    pub cpus: Vec<i64>,
+    // No CPU set: the children would inherit it (pin reckond with the unit's CPUAffinity=).
 }
 
 fn default_enabled() -> bool {
@@ -275,7 +273,7 @@ pub fn validate(loaded: Loaded<DaemonConfig>) -> Result<Validated, ConfigError> 
             daemon.sched_policy,
             daemon.sched_priority,
             daemon.nice,
-            &daemon.cpus,
+            &[],
         )
     {
         return Err(loaded.reject(&format!("daemon.{field}"), message));

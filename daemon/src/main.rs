@@ -87,7 +87,7 @@ fn main() {
             daemon.sched_policy,
             daemon.sched_priority,
             daemon.nice,
-            &daemon.cpus,
+            &[],
         )
         .unwrap_or_default();
         match scheduling.apply_to_daemon() {

@@ -159,14 +159,7 @@ impl Scheduling {
         #[allow(unsafe_code)]
         // SAFETY: cpu_set_t is plain bits; all zeros is the empty set.
         let mut cpus: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-        // No CPU set: every CPU (a pinned daemon's own set is not passed on).
-        let all: Vec<usize> = (0..=MAX_CPU).collect();
-        let wanted = if self.cpus.is_empty() {
-            &all
-        } else {
-            &self.cpus
-        };
-        for &cpu in wanted {
+        for &cpu in &self.cpus {
             #[allow(unsafe_code)]
             // SAFETY: cpu ≤ MAX_CPU < CPU_SETSIZE (1024), checked in `new`.
             unsafe {
@@ -178,6 +171,7 @@ impl Scheduling {
             priority: libc::c_int::from(self.priority),
             nice: libc::c_int::from(self.nice),
             cpus,
+            pin: !self.cpus.is_empty(),
         }
     }
 
@@ -203,8 +197,12 @@ impl Scheduling {
             if libc::setpriority(libc::PRIO_PROCESS, 0, prepared.nice) != 0 {
                 return Err(format!("cannot set reckond's nice value {}", self.nice));
             }
-            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &prepared.cpus)
-                != 0
+            if prepared.pin
+                && libc::sched_setaffinity(
+                    0,
+                    std::mem::size_of::<libc::cpu_set_t>(),
+                    &prepared.cpus,
+                ) != 0
             {
                 return Err(format!("cannot pin reckond to CPUs {:?}", self.cpus));
             }
@@ -220,6 +218,8 @@ pub struct Prepared {
     priority: libc::c_int,
     nice: libc::c_int,
     cpus: libc::cpu_set_t,
+    /// False without a CPU set: the inherited affinity (the unit's CPUAffinity=) stays.
+    pin: bool,
 }
 
 impl Prepared {
@@ -238,7 +238,9 @@ impl Prepared {
                 libc::sched_setscheduler(0, libc::SCHED_OTHER, &normal);
             }
             libc::setpriority(libc::PRIO_PROCESS, 0, self.nice);
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &self.cpus);
+            if self.pin {
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &self.cpus);
+            }
         }
     }
 }

@@ -33,8 +33,9 @@ pub fn lock_memory_if_asked() {
 }
 
 /// Pre-faults [`STACK_RESERVE_BYTES`] of stack and locks the process's memory: current and
-/// future pages when the memory-lock limit allows it (unlimited, or CAP_IPC_LOCK), else the
-/// current ones only.
+/// future pages when the memory-lock limit allows it (256 MiB or more, or CAP_IPC_LOCK), else
+/// the current ones only (locking future pages under a small limit would make iceoryx2's
+/// later mappings fail).
 pub fn lock_memory() -> Result<Locked, nix::Error> {
     use nix::sys::mman::{MlockAllFlags, mlockall};
     prefault_stack();
@@ -42,7 +43,7 @@ pub fn lock_memory() -> Result<Locked, nix::Error> {
     const ENOUGH_BYTES: u64 = 256 << 20;
     let unlimited = nix::sys::resource::getrlimit(nix::sys::resource::Resource::RLIMIT_MEMLOCK)
         .is_ok_and(|(soft, _)| soft == nix::sys::resource::RLIM_INFINITY || soft >= ENOUGH_BYTES);
-    let privileged = nix::unistd::geteuid().is_root();
+    let privileged = has_ipc_lock();
     if unlimited || privileged {
         mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE)?;
         Ok(Locked::All)
@@ -50,6 +51,21 @@ pub fn lock_memory() -> Result<Locked, nix::Error> {
         mlockall(MlockAllFlags::MCL_CURRENT)?;
         Ok(Locked::CurrentOnly)
     }
+}
+
+/// True when this process has CAP_IPC_LOCK in its effective set (root usually does, root in a
+/// container often does not): only then is the memory-lock limit no limit.
+fn has_ipc_lock() -> bool {
+    const CAP_IPC_LOCK: u32 = 14;
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|status| {
+            status
+                .lines()
+                .find_map(|line| line.strip_prefix("CapEff:"))
+                .and_then(|hex| u64::from_str_radix(hex.trim(), 16).ok())
+        })
+        .is_some_and(|effective| effective & (1 << CAP_IPC_LOCK) != 0)
 }
 
 #[inline(never)]
