@@ -9,6 +9,33 @@ use reckon_kit::{TopicPublisher, TopicSubscriber, monotonic_ns};
 use reckon_tests::{Harness, wait_until};
 use std::time::Duration;
 
+/// The robot's sensors (the driver's latch state) and the simulator's truth, latest only.
+fn watch_robot(
+    node: &reckon_kit::IpcNode,
+) -> (TopicSubscriber<Create2Sensors>, TopicSubscriber<SimTruth>) {
+    let sensors =
+        TopicSubscriber::new(node, registry::CREATE2_SENSORS, SubscriberOptions::LATEST).unwrap();
+    let truth = TopicSubscriber::new(node, registry::SIM_TRUTH, SubscriberOptions::LATEST).unwrap();
+    (sensors, truth)
+}
+
+/// Waits up to `timeout` for the driver to report `safe_stop_latched == want`; whether it did,
+/// and the last sensor sample seen.
+fn wait_latch(
+    sensors: &TopicSubscriber<Create2Sensors>,
+    want: u8,
+    timeout: Duration,
+) -> (bool, Create2Sensors) {
+    let mut last = Create2Sensors::default();
+    let reached = wait_until(timeout, || {
+        if let Ok(Some(sample)) = sensors.latest() {
+            last = sample;
+        }
+        last.safe_stop_latched == want
+    });
+    (reached, last)
+}
+
 /// Publishes moving wheel commands at about 200 Hz for `seconds` from a publisher of its own
 /// (dropped after), waits for the robot to settle; returns how many were sent and how far the
 /// simulated robot moved [m] (truth).
@@ -81,23 +108,10 @@ fn during_a_safe_stop_a_200_hz_wheel_command_flood_does_not_move_the_robot() {
     harness.spawn(daemon);
 
     let node = harness.node("flood");
-    let sensors = TopicSubscriber::<Create2Sensors>::new(
-        &node,
-        registry::CREATE2_SENSORS,
-        SubscriberOptions::LATEST,
-    )
-    .unwrap();
-    let truth =
-        TopicSubscriber::<SimTruth>::new(&node, registry::SIM_TRUTH, SubscriberOptions::LATEST)
-            .unwrap();
-    let mut latest_sensors = Create2Sensors::default();
+    let (sensors, truth) = watch_robot(&node);
+    let (latched, latest_sensors) = wait_latch(&sensors, 1, Duration::from_secs(30));
     assert!(
-        wait_until(Duration::from_secs(30), || {
-            if let Ok(Some(sample)) = sensors.latest() {
-                latest_sensors = sample;
-            }
-            latest_sensors.safe_stop_latched == 1
-        }),
+        latched,
         "the serial driver never latched: {latest_sensors:?}; controller {:?}",
         harness.service_status("heading-controller")
     );
@@ -136,25 +150,8 @@ fn with_the_controller_gone_the_driver_latches_on_its_own_dead_man_until_a_start
     let harness = Harness::new("dead_man_latch", Duration::from_secs(120));
     let (_daemon, _config) = harness.start_shipped_stack(true);
     let node = harness.node("stale");
-    let sensors = TopicSubscriber::<Create2Sensors>::new(
-        &node,
-        registry::CREATE2_SENSORS,
-        SubscriberOptions::LATEST,
-    )
-    .unwrap();
-    let truth =
-        TopicSubscriber::<SimTruth>::new(&node, registry::SIM_TRUTH, SubscriberOptions::LATEST)
-            .unwrap();
-    let latched = |want: u8| {
-        let mut last = Create2Sensors::default();
-        let reached = wait_until(Duration::from_secs(10), || {
-            if let Ok(Some(sample)) = sensors.latest() {
-                last = sample;
-            }
-            last.safe_stop_latched == want
-        });
-        (reached, last)
-    };
+    let (sensors, truth) = watch_robot(&node);
+    let latched = |want: u8| wait_latch(&sensors, want, Duration::from_secs(10));
     let (reached, last) = latched(0);
     assert!(reached, "latched at start: {last:?}");
 
