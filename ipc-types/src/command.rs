@@ -28,11 +28,13 @@ pub enum SetpointRefusal {
     CommandsOff,
     /// More setpoints than the receiver's rate limit.
     RateLimited,
+    /// The sender may not command (an observer, a robot, not in the fleet).
+    NotAnOperator,
 }
 
 impl SetpointRefusal {
     /// Every reason, for counters and tables.
-    pub const ALL: [SetpointRefusal; 8] = [
+    pub const ALL: [SetpointRefusal; 9] = [
         Self::NonFiniteYaw,
         Self::YawOutOfRange,
         Self::NonFiniteSpeed,
@@ -41,6 +43,7 @@ impl SetpointRefusal {
         Self::Malformed,
         Self::CommandsOff,
         Self::RateLimited,
+        Self::NotAnOperator,
     ];
 
     /// A short name, for counters (`non-finite-yaw`, …).
@@ -54,6 +57,7 @@ impl SetpointRefusal {
             Self::Malformed => "malformed",
             Self::CommandsOff => "commands-off",
             Self::RateLimited => "rate-limited",
+            Self::NotAnOperator => "not-an-operator",
         }
     }
 }
@@ -72,6 +76,7 @@ impl core::fmt::Display for SetpointRefusal {
             Self::Malformed => "not one reckon.HeadingSetpoint".to_string(),
             Self::CommandsOff => "this receiver takes no commands".to_string(),
             Self::RateLimited => "too many setpoints (rate limit)".to_string(),
+            Self::NotAnOperator => "the sender is not an operator of the fleet".to_string(),
         };
         f.write_str(&text)
     }

@@ -4,6 +4,10 @@
 //! one; killing a robot's bridge or its whole stack shows it lost within 2 s and recovered
 //! when it returns. A second test freezes the ground station (a dead network: the robot must
 //! not notice) and then a robot's bridge (silence, not a closed session).
+//!
+//! Everything goes over mutual TLS with the development fleet `reckon up --robots` makes in
+//! the stack's runtime directory: in the first test the tools find it, and the robots'
+//! endpoints, by themselves (no flags: the default path).
 
 use reckon_tests::{Harness, free_port};
 use serde_json::Value;
@@ -13,20 +17,29 @@ use std::time::{Duration, Instant};
 /// Loss must show within this.
 const LOST_WITHIN_NS: u64 = 2_000_000_000;
 
-/// Zenoh on loopback only: no multicast, listen on 127.0.0.1, reach the station at `port`.
-fn loopback(command: &mut Command, port: u16) {
-    loopback_with(command, port, "")
-}
-
-/// [`loopback`], with endpoint settings (`#so_sndbuf=…`) on the connection to the station.
+/// Zenoh on loopback only, over TLS: listen on 127.0.0.1, reach the station at `port`, with
+/// endpoint settings (`#so_sndbuf=…`) on that connection.
 fn loopback_with(command: &mut Command, port: u16, settings: &str) {
     command
         .env(
             "RECKON_ZENOH_CONNECT",
-            format!("tcp/127.0.0.1:{port}{settings}"),
+            format!("tls/127.0.0.1:{port}{settings}"),
         )
-        .env("RECKON_ZENOH_LISTEN", "tcp/127.0.0.1:0")
-        .env("RECKON_ZENOH_NO_MULTICAST", "true");
+        .env("RECKON_ZENOH_LISTEN", "tls/127.0.0.1:0");
+}
+
+/// Waits until `reckon up --robots` has made its development fleet (the station's key).
+fn wait_for_dev_fleet(harness: &Harness) {
+    let key = harness.run_dir().join("fleet/members/ground/key.pem");
+    let end = Instant::now() + Duration::from_secs(20);
+    while !key.exists() {
+        assert!(
+            Instant::now() < end,
+            "no development fleet: {}",
+            key.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 /// The ground station: `reckon swarm --json`, read line by line.
@@ -38,21 +51,25 @@ struct Station {
 }
 
 impl Station {
-    fn start(harness: &Harness, port: u16) -> Self {
-        Self::start_with(harness, port, "")
+    /// The station of the development fleet, with no Zenoh flags: it finds the fleet and the
+    /// robots' endpoints by itself.
+    fn start(harness: &Harness) -> Self {
+        Self::spawn(harness, &[])
     }
 
+    /// A station listening on `port` (the robots connect to it).
     fn start_with(harness: &Harness, port: u16, settings: &str) -> Self {
+        Self::spawn(
+            harness,
+            &["--listen", &format!("tls/127.0.0.1:{port}{settings}")],
+        )
+    }
+
+    fn spawn(harness: &Harness, zenoh: &[&str]) -> Self {
         let mut command = harness.command("reckon");
-        command.args([
-            "swarm",
-            "--json",
-            "--refresh-ms",
-            "100",
-            "--no-multicast",
-            "--listen",
-            &format!("tcp/127.0.0.1:{port}{settings}"),
-        ]);
+        command
+            .args(["swarm", "--json", "--refresh-ms", "100"])
+            .args(zenoh);
         let (pid, lines) = harness.spawn_with_stdout(command);
         Self {
             lines,
@@ -155,16 +172,14 @@ fn lost_then_recovered(
 #[test]
 fn three_robots_and_a_ground_station_commands_losses_and_returns() {
     let harness = Harness::new("swarm", Duration::from_secs(180));
-    let port = free_port();
-    let mut station = Station::start(&harness, port);
-
     let mut up = harness.command("reckon");
     up.args(["up", "--robots", "3"]);
-    loopback(&mut up, port);
     let log = std::fs::File::create(harness.dir.join("up.log")).unwrap();
     up.stdout(Stdio::from(log.try_clone().unwrap()))
         .stderr(Stdio::from(log));
     let launcher = harness.spawn(up);
+    wait_for_dev_fleet(&harness);
+    let mut station = Station::start(&harness);
     let robots = ["sim1", "sim2", "sim3"];
     let prefix_of = |robot: &str| format!("{}{robot}_", harness.prefix);
 
@@ -204,13 +219,7 @@ fn three_robots_and_a_ground_station_commands_losses_and_returns() {
     // The remote tools: status, list, hz.
     let remote = |args: &[&str]| {
         let mut command = harness.command("reckon");
-        command.args(args).args([
-            "--connect",
-            &format!("tcp/127.0.0.1:{port}"),
-            "--listen",
-            "tcp/127.0.0.1:0",
-            "--no-multicast",
-        ]);
+        command.args(args);
         let output = harness.run(command);
         let stdout = String::from_utf8_lossy(&output.stdout).to_string();
         let stderr = String::from_utf8_lossy(&output.stderr).to_string();
@@ -275,7 +284,6 @@ fn three_robots_and_a_ground_station_commands_losses_and_returns() {
         "--count",
         "40",
     ]);
-    loopback(&mut send, port);
     harness.spawn(send);
     let turned = station.wait(Duration::from_secs(25), |s| {
         s.field("sim2", "yaw_deg")
@@ -292,9 +300,11 @@ fn three_robots_and_a_ground_station_commands_losses_and_returns() {
     let listing = remote(&["list", "--remote", "sim2", "--json"]);
     let info: Value = serde_json::from_str(listing.trim()).unwrap();
     assert!(
-        info["in"][0]["published"].as_u64() > Some(0),
-        "the bridge counts the setpoints: {info}"
+        info["in"][0]["senders"]["ground"]["published"].as_u64() > Some(0),
+        "the bridge counts the station's setpoints: {info}"
     );
+    assert_eq!(info["certificate"], "sim2", "{info}");
+    assert_eq!(info["security"], "mutual-tls", "{info}");
     eprintln!(
         "sim2 turned to {:.1}°; sim1 {:.1}°, sim3 {:.1}°",
         station.field("sim2", "yaw_deg").unwrap(),
@@ -354,12 +364,13 @@ fn three_robots_and_a_ground_station_commands_losses_and_returns() {
 fn swarm_once_prints_one_snapshot_and_exits() {
     let harness = Harness::new("swarm_once", Duration::from_secs(30));
     for json in [true, false] {
+        // No fleet here: the loopback development mode.
         let mut args = vec![
             "swarm",
             "--once",
             "--wait-s",
             "0.5",
-            "--no-multicast",
+            "--insecure",
             "--listen",
             "tcp/127.0.0.1:0",
         ];
@@ -385,12 +396,13 @@ fn a_frozen_ground_station_does_not_hold_the_robot_back_and_a_frozen_bridge_is_l
     let port = free_port();
     // Small socket buffers both ends: a station that stops reading fills them in about a
     // second, after which the bridge's messages have nowhere to go.
-    let mut station = Station::start_with(&harness, port, "#so_rcvbuf=4096");
     let mut up = harness.command("reckon");
     up.args(["up", "--robots", "1", "--robot-name", "solo"]);
     loopback_with(&mut up, port, "#so_sndbuf=4096");
     up.stdout(Stdio::null()).stderr(Stdio::null());
     harness.spawn(up);
+    wait_for_dev_fleet(&harness);
+    let mut station = Station::start_with(&harness, port, "#so_rcvbuf=4096");
     let robot_prefix = format!("{}solo1_", harness.prefix);
     assert!(
         station.wait(Duration::from_secs(45), |s| s

@@ -7,15 +7,21 @@
 //!   body, as in the logs); the attachment carries the layout fingerprint, checked on receipt.
 //! - [`rate`]: per-topic rate limits and the rule for which topics are downsampled.
 //! - [`config`]: the `[bridge]` table of the daemon's configuration.
+//! - [`fleet`]: the fleet's identities (a CA, a certificate per robot and station) and the
+//!   access rules made from them.
+//! - [`inbound`]: the gate of commands from the network (sender, role, bytes, values, a rate
+//!   limit per sender), counting each refusal per sender and reason.
 //! - [`command`]: a remote setpoint made safe on the robot (its deadline on the robot's clock,
 //!   bounded).
 //! - [`session`]: the Zenoh session options every reckon process takes alike.
 //! - [`swarm`]: the ground station's table of robots (pose, battery, services, lost/recovered).
 //!
-//! All but [`session`] are pure.
+//! All but [`session`] and [`fleet`]'s `init` and `issue` are pure.
 
 pub mod command;
 pub mod config;
+pub mod fleet;
+pub mod inbound;
 pub mod keys;
 pub mod rate;
 #[cfg(feature = "session")]

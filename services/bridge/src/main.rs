@@ -13,10 +13,12 @@ use clap::Parser;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use reckon_bridge::config::{self, Route};
+use reckon_bridge::inbound::{Gate, Policy};
 use reckon_bridge::rate::{self, RateLimit};
 use reckon_bridge::session::{self, ZenohArgs};
 use reckon_bridge::wire::Envelope;
 use reckon_bridge::{command, keys};
+use reckon_ipc_types::command::SetpointRefusal;
 use reckon_ipc_types::registry::{self, TopicVisitor};
 use reckon_ipc_types::{HeadingSetpoint, Sample, Topic, heartbeat_state};
 use reckon_kit::topic::SubscriberOptions;
@@ -60,16 +62,6 @@ struct OutStats {
     forwarded: AtomicU64,
     skipped: AtomicU64,
     failed: AtomicU64,
-}
-
-/// Counters of the incoming commands.
-#[derive(Debug, Default)]
-struct InStats {
-    received: AtomicU64,
-    published: AtomicU64,
-    rejected: AtomicU64,
-    limited: AtomicU64,
-    last_rejection: Mutex<String>,
 }
 
 /// A subscriber of any topic, as the bridge forwards it.
@@ -212,8 +204,19 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let robot = args.robot_id.as_str();
     let settings = config::load(args.config.as_deref())?;
     let prefix = args.common.prefix()?;
-    let options = args.zenoh.over(&settings.config);
+    let options = args
+        .zenoh
+        .over(&settings.config, session::Who::Robot(robot))?;
     let session = session::open(&options)?;
+    let policy = match &options.security {
+        session::Security::Fleet(identity) => Policy::Fleet(identity.manifest.clone()),
+        session::Security::Insecure => {
+            tracing::warn!(
+                "insecure: plain TCP on loopback, no certificates; anyone on this machine may command"
+            );
+            Policy::Insecure
+        }
+    };
     let node = IpcNode::new(&prefix, "bridge")?;
     let mut heartbeat = HeartbeatPublisher::new(&node, "bridge")?;
 
@@ -237,24 +240,22 @@ fn run(args: &Args) -> anyhow::Result<()> {
         senders.push(sender);
     }
 
-    let in_stats: Vec<(Route, Arc<InStats>)> = settings
+    let gates: Vec<(Route, Arc<Mutex<Gate>>)> = settings
         .inbound
         .iter()
-        .map(|route| (*route, Arc::new(InStats::default())))
+        .map(|route| {
+            let gate = Gate::new(robot, route.topic, route.max_rate_hz, policy.clone());
+            (*route, Arc::new(Mutex::new(gate)))
+        })
         .collect();
     let validity_ns = settings.config.command_validity_ms * 1_000_000;
-    for (route, stats) in &in_stats {
-        let (prefix, session, robot, route, stats) = (
-            prefix.clone(),
-            session.clone(),
-            robot.to_string(),
-            *route,
-            Arc::clone(stats),
-        );
+    for (route, gate) in &gates {
+        let (prefix, session, route, gate) =
+            (prefix.clone(), session.clone(), *route, Arc::clone(gate));
         std::thread::Builder::new()
             .name("bridge-in".into())
             .spawn(move || {
-                if let Err(error) = inbound(&prefix, &session, &robot, route, validity_ns, &stats) {
+                if let Err(error) = inbound(&prefix, &session, route, validity_ns, &gate) {
                     tracing::error!("commands from the network: {error:#}");
                     std::process::exit(1);
                 }
@@ -266,7 +267,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
         let robot = robot.to_string();
         let command_validity_ms = settings.config.command_validity_ms;
         let options = options.clone();
-        move || info_json(&robot, command_validity_ms, &options, &out_stats, &in_stats)
+        move || info_json(&robot, command_validity_ms, &options, &out_stats, &gates)
     };
     let info_key = keys::info_key(robot);
     let _queryable = session
@@ -288,6 +289,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
         robot,
         zenoh_id = %session.zid(),
         out = settings.out.len(),
+        identity = options.identity_name(),
         "bridge running: connect {:?}, listen {:?}, multicast {}",
         options.connect,
         options.listen,
@@ -359,58 +361,55 @@ fn run(args: &Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Publishes remote setpoints into shared memory.
+/// Publishes remote setpoints into shared memory: each through the gate (sender, role, bytes,
+/// values, the sender's own rate limit), refusals counted there and logged every 10 s.
 fn inbound(
     prefix: &Prefix,
     session: &zenoh::Session,
-    robot: &str,
     route: Route,
     validity_ns: u64,
-    stats: &InStats,
+    gate: &Mutex<Gate>,
 ) -> anyhow::Result<()> {
     let node = IpcNode::new(prefix, "bridge-in")?;
     let mut publisher = TopicPublisher::<HeadingSetpoint>::new(&node, route.topic)?;
-    let key = keys::topic_key(robot, route.topic.name);
+    let key = gate
+        .lock()
+        .map_err(|_| anyhow!("the command gate is poisoned"))?
+        .key_expr();
     let subscriber = session
         .declare_subscriber(key.clone())
         .wait()
         .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
-    let mut limit = RateLimit::new(route.max_rate_hz);
-    let envelope = Envelope::new();
     let mut last_warning_ns = 0;
     while let Ok(sample) = subscriber.recv() {
-        stats.received.fetch_add(1, Ordering::Relaxed);
         let now_ns = reckon_kit::monotonic_ns();
         let payload = sample.payload().to_bytes();
         let attachment = sample.attachment().map(|a| a.to_bytes());
-        // The envelope (size, layout) first, then every value: a NaN heading must never
-        // reach the controller.
-        let opened = envelope
-            .open::<HeadingSetpoint>(&payload, attachment.as_deref())
-            .map_err(|rejected| rejected.to_string())
-            .and_then(|remote| {
-                reckon_ipc_types::command::check_setpoint(&remote)
-                    .map(|()| remote)
-                    .map_err(|refusal| refusal.to_string())
-            });
-        match opened {
-            Err(rejected) => {
-                stats.rejected.fetch_add(1, Ordering::Relaxed);
-                let text = format!("{key}: {rejected}");
-                if now_ns.saturating_sub(last_warning_ns) > 10_000_000_000 {
-                    last_warning_ns = now_ns;
-                    tracing::warn!("refused a command: {text}");
-                }
-                if let Ok(mut last) = stats.last_rejection.lock() {
-                    *last = text;
-                }
-            }
-            Ok(_) if !limit.admit(now_ns) => {
-                stats.limited.fetch_add(1, Ordering::Relaxed);
-            }
+        let verdict = gate
+            .lock()
+            .map_err(|_| anyhow!("the command gate is poisoned"))?
+            .admit(
+                sample.key_expr().as_str(),
+                &payload,
+                attachment.as_deref(),
+                now_ns,
+            );
+        match verdict {
             Ok(remote) => {
                 publisher.publish(command::localise(&remote, now_ns, validity_ns), now_ns)?;
-                stats.published.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(refused) => {
+                if refused.reason != SetpointRefusal::RateLimited
+                    && now_ns.saturating_sub(last_warning_ns) > 10_000_000_000
+                {
+                    last_warning_ns = now_ns;
+                    tracing::warn!(
+                        "refused a command from {} on {}: {}",
+                        refused.sender,
+                        sample.key_expr(),
+                        refused.detail
+                    );
+                }
             }
         }
     }
@@ -422,7 +421,7 @@ fn info_json(
     command_validity_ms: u64,
     options: &session::SessionOptions,
     out: &[(Route, Arc<OutStats>)],
-    inbound: &[(Route, Arc<InStats>)],
+    inbound: &[(Route, Arc<Mutex<Gate>>)],
 ) -> serde_json::Value {
     let load = |counter: &AtomicU64| counter.load(Ordering::Relaxed);
     serde_json::json!({
@@ -431,6 +430,11 @@ fn info_json(
         "version": env!("CARGO_PKG_VERSION"),
         "layout_fingerprint": format!("{:016x}", reckon_ipc_types::layout_fingerprint()),
         "command_validity_ms": command_validity_ms,
+        "certificate": options.identity_name(),
+        "security": match options.security {
+            session::Security::Fleet(_) => "mutual-tls",
+            session::Security::Insecure => "insecure",
+        },
         "connect": options.connect,
         "listen": options.listen,
         "multicast": options.multicast,
@@ -442,14 +446,9 @@ fn info_json(
             "skipped": load(&stats.skipped),
             "failed": load(&stats.failed),
         })).collect::<Vec<_>>(),
-        "in": inbound.iter().map(|(route, stats)| serde_json::json!({
-            "topic": route.topic.name,
-            "max_rate_hz": route.max_rate_hz,
-            "received": load(&stats.received),
-            "published": load(&stats.published),
-            "rejected": load(&stats.rejected),
-            "limited": load(&stats.limited),
-            "last_rejection": stats.last_rejection.lock().map(|s| s.clone()).unwrap_or_default(),
-        })).collect::<Vec<_>>(),
+        "in": inbound
+            .iter()
+            .map(|(_, gate)| gate.lock().map(|g| g.json()).unwrap_or_default())
+            .collect::<Vec<_>>(),
     })
 }

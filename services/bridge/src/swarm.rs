@@ -79,6 +79,13 @@ pub struct Robot {
     pub rejected: u64,
     /// Why the last one was refused.
     pub last_rejection: Option<String>,
+    /// The common name of the certificate its bridge runs with (from its `@info`), or
+    /// "insecure".
+    pub certificate: Option<String>,
+    /// Its bridge's certificate is not its robot id: shown as flagged, not as a robot.
+    pub flagged: Option<String>,
+    /// Commands its bridge refused, by sender (from its `@info`).
+    pub commands_refused: BTreeMap<String, u64>,
 }
 
 impl Robot {
@@ -131,6 +138,9 @@ impl Robot {
             "rejected": self.rejected,
             "last_rejection": self.last_rejection,
             "losses": self.losses,
+            "certificate": self.certificate,
+            "flagged": self.flagged,
+            "commands_refused": self.commands_refused,
         })
     }
 }
@@ -159,9 +169,52 @@ impl Swarm {
         }
     }
 
-    /// The robots, by id.
+    /// The robots, by id (not the flagged ones).
     pub fn robots(&self) -> impl Iterator<Item = &Robot> {
-        self.robots.values()
+        self.robots.values().filter(|r| r.flagged.is_none())
+    }
+
+    /// Peers whose keys say they are a robot their certificate does not name.
+    pub fn flagged(&self) -> impl Iterator<Item = &Robot> {
+        self.robots.values().filter(|r| r.flagged.is_some())
+    }
+
+    /// A bridge's `@info` reply: its certificate and the commands it refused. A bridge that
+    /// runs with mutual TLS under a certificate other than its robot id is flagged (the
+    /// fleet's access rules keep such a robot's samples out already; this shows it).
+    pub fn on_info(&mut self, info: &serde_json::Value, now_ns: u64) -> Vec<Event> {
+        let mut events = Vec::new();
+        let Some(id) = info["robot"].as_str() else {
+            return events;
+        };
+        if keys::validate_robot_id(id).is_err() {
+            return events;
+        }
+        let robot = self.entry(id, now_ns, &mut events);
+        let certificate = info["certificate"].as_str().map(String::from);
+        robot.flagged = match (&certificate, info["security"].as_str()) {
+            (Some(name), Some("mutual-tls")) if name != id => {
+                Some(format!("its bridge's certificate is {name:?}, not {id:?}"))
+            }
+            _ => None,
+        };
+        robot.certificate = certificate;
+        robot.commands_refused.clear();
+        for route in info["in"].as_array().into_iter().flatten() {
+            let senders = route["senders"].as_object().into_iter().flatten();
+            for (sender, stats) in senders {
+                let refused: u64 = stats["refused"]
+                    .as_object()
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|(_, n)| n.as_u64())
+                    .sum();
+                if refused > 0 {
+                    *robot.commands_refused.entry(sender.clone()).or_default() += refused;
+                }
+            }
+        }
+        events
     }
 
     /// One robot.
@@ -366,5 +419,43 @@ mod tests {
                 .contains("layout fingerprint")
         );
         assert_eq!(robot.json(0)["state"], "ok");
+    }
+
+    #[test]
+    fn a_bridge_whose_certificate_is_not_its_robot_is_flagged_and_refusals_are_shown() {
+        let mut swarm = Swarm::new(1000 * MS);
+        let info = serde_json::json!({
+            "robot": "r1", "certificate": "r1", "security": "mutual-tls",
+            "in": [{"senders": {"eye": {"refused": {"not-an-operator": 3}}, "op": {"refused": {}}}}],
+        });
+        swarm.on_info(&info, 0);
+        let robot = swarm.robot("r1").unwrap();
+        assert_eq!(robot.flagged, None);
+        assert_eq!(robot.commands_refused.get("eye"), Some(&3));
+        assert_eq!(robot.commands_refused.get("op"), None);
+        let forged =
+            serde_json::json!({"robot": "r2", "certificate": "op", "security": "mutual-tls"});
+        swarm.on_info(&forged, 0);
+        assert_eq!(
+            swarm.robots().count(),
+            1,
+            "a flagged peer is not shown as a robot"
+        );
+        assert!(
+            swarm
+                .flagged()
+                .next()
+                .unwrap()
+                .flagged
+                .as_ref()
+                .unwrap()
+                .contains("\"op\"")
+        );
+        // Insecure development bridges carry no certificate to compare.
+        swarm.on_info(
+            &serde_json::json!({"robot": "r3", "certificate": "insecure", "security": "insecure"}),
+            0,
+        );
+        assert_eq!(swarm.robots().count(), 2);
     }
 }

@@ -3,9 +3,11 @@
 //!
 //! ```toml
 //! [bridge]
-//! connect = ["tcp/192.168.1.10:7447"]   # routers or peers to reach; default: none
-//! listen = []                           # default: Zenoh's (tcp on every interface)
-//! multicast = true                      # Zenoh's discovery on the local network
+//! fleet = "/etc/reckon/fleet"          # this robot's key and certificate (`reckon fleet`)
+//! connect = ["tls/192.168.1.10:7447"]   # routers or peers to reach; default: none
+//! listen = ["tls/192.168.1.20:7447"]    # default: tls/127.0.0.1:0 (loopback only)
+//! multicast = false                     # Zenoh's discovery on the local network (default off)
+//! insecure = false                      # plain TCP, no certificates: loopback only
 //! command_validity_ms = 1000            # a remote setpoint expires this long after arrival
 //! out = [{ topic = "odometry/fused", max_rate_hz = 10 }]   # robot → network (0 = every sample)
 //! in = [{ topic = "control/setpoint", max_rate_hz = 20 }]  # network → robot
@@ -33,10 +35,15 @@ pub struct TopicEntry {
 pub struct BridgeConfig {
     /// Zenoh endpoints to connect to (routers or peers), for routed setups.
     pub connect: Vec<String>,
-    /// Zenoh endpoints to listen on; empty = Zenoh's default.
+    /// Zenoh endpoints to listen on; empty = loopback only (`tls/127.0.0.1:0`).
     pub listen: Vec<String>,
-    /// Zenoh multicast discovery on the local network.
+    /// Zenoh multicast discovery on the local network (off unless asked for).
     pub multicast: bool,
+    /// The fleet directory holding this robot's key and certificate (mutual TLS and the
+    /// fleet's access rules).
+    pub fleet: Option<PathBuf>,
+    /// Plain TCP without certificates or access rules; refused on anything but loopback.
+    pub insecure: bool,
     /// A Zenoh configuration file (JSON5) to start from.
     pub zenoh_config: Option<PathBuf>,
     /// How long a remote setpoint stays valid after it arrived, at most [ms].
@@ -60,7 +67,9 @@ impl Default for BridgeConfig {
         Self {
             connect: Vec::new(),
             listen: Vec::new(),
-            multicast: true,
+            multicast: false,
+            fleet: None,
+            insecure: false,
             zenoh_config: None,
             command_validity_ms: 1000,
             out: vec![
@@ -163,6 +172,15 @@ fn check(loaded: &Loaded<File>) -> Result<Settings, ConfigError> {
                 ),
             ));
         }
+        if !(route.max_rate_hz > 0.0 && route.max_rate_hz <= 1000.0) {
+            return Err(loaded.reject(
+                "bridge.in",
+                format!(
+                    "{}: max_rate_hz must be above 0 and at most 1000 (each sender's limit; commands are never unlimited), got {}",
+                    route.topic.name, route.max_rate_hz
+                ),
+            ));
+        }
         if out.iter().any(|o| o.topic == route.topic) {
             return Err(loaded.reject(
                 "bridge.in",
@@ -209,7 +227,8 @@ mod tests {
     #[test]
     fn defaults_forward_the_pose_and_accept_setpoints() {
         let settings = parse("[services.x]\ncommand = \"y\"\n").unwrap();
-        assert!(settings.config.multicast);
+        assert!(!settings.config.multicast);
+        assert!(!settings.config.insecure);
         assert_eq!(settings.out[0].topic, registry::FUSED_POSE);
         assert_eq!(settings.inbound[0].topic, registry::SETPOINT);
         let shipped = parse(include_str!("../../../config/sim.toml")).unwrap();
@@ -231,6 +250,9 @@ mod tests {
         let error = parse("[bridge]\nout = [{ topic = \"odometry/fused\", max_rate_hz = -1 }]\n")
             .unwrap_err();
         assert!(error.contains("max_rate_hz"), "{error}");
+        let error = parse("[bridge]\nin = [{ topic = \"control/setpoint\", max_rate_hz = 0 }]\n")
+            .unwrap_err();
+        assert!(error.contains("never unlimited"), "{error}");
         let error = parse("[bridge]\nconnect = [\"192.168.1.1\"]\n").unwrap_err();
         assert!(error.contains("not a Zenoh endpoint"), "{error}");
         let error = parse("[bridge]\nmulticats = false\n").unwrap_err();
@@ -239,7 +261,7 @@ mod tests {
             "{error}"
         );
         let error = parse(
-            "[bridge]\nout = [{ topic = \"control/setpoint\" }]\nin = [{ topic = \"control/setpoint\" }]\n",
+            "[bridge]\nout = [{ topic = \"control/setpoint\" }]\nin = [{ topic = \"control/setpoint\", max_rate_hz = 20 }]\n",
         )
         .unwrap_err();
         assert!(error.contains("both"), "{error}");

@@ -96,7 +96,17 @@ fn run(args: &Args) -> anyhow::Result<()> {
     loop {
         let result = waitset.wait_and_process_once(|id| {
             if id.has_event_from(&setpoint_guard)
-                && let Err(error) = setpoints.drain(|setpoint| controller.on_setpoint(setpoint))
+                && let Err(error) = setpoints.drain(|setpoint| {
+                    if let Err(refusal) = controller.on_setpoint(setpoint) {
+                        // Every 100th after the first: a flood must not flood the log.
+                        if controller.refused_setpoints % 100 == 1 {
+                            tracing::warn!(
+                                "refused a setpoint ({refusal}); stopping ({} refused so far)",
+                                controller.refused_setpoints
+                            );
+                        }
+                    }
+                })
             {
                 failure = Some(error);
             }

@@ -1,6 +1,7 @@
 //! What the controller does with a setpoint, fed poses, setpoints and times.
 
 use crate::pid::{HeadingPid, PidGains, wheel_speeds, wrap_angle};
+use reckon_ipc_types::command::{SetpointRefusal, check_setpoint};
 use reckon_ipc_types::constants::{MAX_WHEEL_SPEED_MM_S, WHEEL_SPEED_STEP_MM_S};
 use reckon_ipc_types::{HeadingSetpoint, Pose, setpoint_mode};
 
@@ -35,17 +36,30 @@ pub struct Controller {
     pub last_pose_ns: u64,
     /// A turn in place has been inside its tolerance since [ns].
     pub settled_since_ns: Option<u64>,
+    /// Setpoints refused by [`check_setpoint`] (each one stopped the robot).
+    pub refused_setpoints: u64,
 }
 
 impl Controller {
     /// A new setpoint replaces the old one.
-    pub fn on_setpoint(&mut self, setpoint: &HeadingSetpoint) {
+    ///
+    /// A setpoint that fails [`check_setpoint`] (a NaN heading, an unknown mode: whoever let
+    /// it through, the bridge checks too) is refused: the robot stops and it is counted.
+    pub fn on_setpoint(&mut self, setpoint: &HeadingSetpoint) -> Result<(), SetpointRefusal> {
+        if let Err(refusal) = check_setpoint(setpoint) {
+            self.refused_setpoints += 1;
+            self.setpoint = None;
+            self.settled_since_ns = None;
+            self.pid.reset();
+            return Err(refusal);
+        }
         let mode_changed = self.setpoint.is_none_or(|s| s.mode != setpoint.mode);
         if mode_changed {
             self.pid.reset();
         }
         self.setpoint = Some(*setpoint);
         self.settled_since_ns = None;
+        Ok(())
     }
 
     /// Wheel speeds for `pose` at `now_ns`, or why the robot must stop.
@@ -142,37 +156,67 @@ mod tests {
     #[test]
     fn a_spin_turns_the_wheels_opposite_until_its_deadline() {
         let mut controller = Controller::default();
-        controller.on_setpoint(&HeadingSetpoint {
-            mode: setpoint_mode::SPIN,
-            speed_mm_s: 60.0,
-            deadline_ns: 1_000_000_000,
-            ..HeadingSetpoint::default()
-        });
+        controller
+            .on_setpoint(&HeadingSetpoint {
+                mode: setpoint_mode::SPIN,
+                speed_mm_s: 60.0,
+                deadline_ns: 1_000_000_000,
+                ..HeadingSetpoint::default()
+            })
+            .expect("a valid setpoint");
         assert_eq!(controller.on_pose(&pose(10), 10), Ok((-60, 60)));
         assert_eq!(
             controller.on_pose(&pose(2_000_000_000), 2_000_000_000),
             Err(StopReason::Expired)
         );
-        controller.on_setpoint(&HeadingSetpoint {
-            mode: setpoint_mode::SPIN,
-            speed_mm_s: -900.0,
-            ..HeadingSetpoint::default()
-        });
+        controller
+            .on_setpoint(&HeadingSetpoint {
+                mode: setpoint_mode::SPIN,
+                speed_mm_s: -500.0,
+                ..HeadingSetpoint::default()
+            })
+            .expect("a valid setpoint");
         assert_eq!(
             controller.on_pose(&pose(2_100_000_000), 2_100_000_000),
             Ok((500, -500)),
-            "clamped to the Create's limit"
+            "the Create's limit"
         );
+    }
+
+    #[test]
+    fn a_setpoint_out_of_range_or_not_finite_is_refused_and_stops_the_robot() {
+        let mut controller = Controller::default();
+        let spin = |speed_mm_s: f64, yaw_rad: f64| HeadingSetpoint {
+            mode: setpoint_mode::SPIN,
+            speed_mm_s,
+            yaw_rad,
+            ..HeadingSetpoint::default()
+        };
+        controller.on_setpoint(&spin(200.0, 0.0)).unwrap();
+        assert!(controller.on_pose(&pose(10), 10).is_ok());
+        assert_eq!(
+            controller.on_setpoint(&spin(-900.0, 0.0)),
+            Err(SetpointRefusal::SpeedOutOfRange)
+        );
+        assert_eq!(controller.on_pose(&pose(20), 20), Err(StopReason::Idle));
+        assert_eq!(
+            controller.on_setpoint(&spin(100.0, f64::NAN)),
+            Err(SetpointRefusal::NonFiniteYaw)
+        );
+        assert_eq!(controller.refused_setpoints, 2);
+        assert_eq!(controller.on_pose(&pose(30), 30), Err(StopReason::Idle));
     }
 
     #[test]
     fn a_turn_just_outside_its_tolerance_asks_for_one_speed_step_not_a_dead_band_zero() {
         let mut controller = Controller::default();
-        controller.on_setpoint(&HeadingSetpoint {
-            mode: setpoint_mode::TURN_IN_PLACE,
-            yaw_rad: 0.8f64.to_radians(),
-            ..HeadingSetpoint::default()
-        });
+        controller
+            .on_setpoint(&HeadingSetpoint {
+                mode: setpoint_mode::TURN_IN_PLACE,
+                yaw_rad: 0.8f64.to_radians(),
+                ..HeadingSetpoint::default()
+            })
+            .expect("a valid setpoint");
         // 0.8° short: the PID alone asks for a few mm/s, which the Create rounds to zero.
         assert_eq!(
             controller.on_pose(&pose(15_000_000), 15_000_000),
@@ -208,13 +252,15 @@ mod tests {
                 poses in proptest::collection::vec((f64_around(-4.0, 4.0), f64_around(-4.0, 4.0), any::<u64>(), 0u8..3), 1..5),
             ) {
                 let mut controller = Controller::default();
-                controller.on_setpoint(&HeadingSetpoint {
+                let taken = controller.on_setpoint(&HeadingSetpoint {
                     mode,
                     yaw_rad: yaw,
                     speed_mm_s: speed,
                     deadline_ns: deadline,
                     ..HeadingSetpoint::default()
                 });
+                // A refused setpoint leaves the robot stopped.
+                prop_assert!(taken.is_ok() || controller.setpoint.is_none());
                 for (pose_yaw, yaw_rate, now, valid) in poses {
                     let mut pose = Pose { yaw_rad: pose_yaw, yaw_rate_rad_s: yaw_rate, valid, ..Pose::default() };
                     pose.header.acquired_ns = now;

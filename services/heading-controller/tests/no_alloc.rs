@@ -14,18 +14,20 @@ fn a_controller_step_allocates_nothing() {
     let step = |i: u64, controller: &mut Controller| {
         let now = 1_000_000_000 + i * 15_000_000;
         if i % 100 == 1 {
-            controller.on_setpoint(&HeadingSetpoint {
-                header: SampleHeader {
-                    sequence: i,
-                    acquired_ns: now,
-                    published_ns: now,
-                },
-                yaw_rad: 0.3 * ((i / 100) as f64).sin(),
-                speed_mm_s: 200.0,
-                deadline_ns: now + 10_000_000_000,
-                mode: setpoint_mode::HOLD_HEADING,
-                ..HeadingSetpoint::default()
-            });
+            controller
+                .on_setpoint(&HeadingSetpoint {
+                    header: SampleHeader {
+                        sequence: i,
+                        acquired_ns: now,
+                        published_ns: now,
+                    },
+                    yaw_rad: 0.3 * ((i / 100) as f64).sin(),
+                    speed_mm_s: 200.0,
+                    deadline_ns: now + 10_000_000_000,
+                    mode: setpoint_mode::HOLD_HEADING,
+                    ..HeadingSetpoint::default()
+                })
+                .expect("a valid setpoint");
         }
         let pose = Pose {
             header: SampleHeader {

@@ -50,6 +50,7 @@ fn station(port: u16) -> anyhow::Result<Station> {
         listen: vec![format!("tcp/127.0.0.1:{port}")],
         multicast: false,
         zenoh_config: None,
+        security: reckon_bridge::session::Security::Insecure,
     })?;
     let received: Arc<Mutex<Received>> = Arc::default();
     let sink = Arc::clone(&received);
@@ -131,6 +132,7 @@ fn bridged(bin_dir: &Path, seconds: f64, config: Option<&Path>) -> anyhow::Resul
         ),
         ("RECKON_ZENOH_LISTEN".into(), "tcp/127.0.0.1:0".into()),
         ("RECKON_ZENOH_NO_MULTICAST".into(), "true".into()),
+        ("RECKON_ZENOH_INSECURE".into(), "true".into()),
     ];
     let (costs, _) = whole_stack(
         bin_dir,

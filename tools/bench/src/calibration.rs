@@ -73,11 +73,13 @@ fn spin_error_deg(conditions: &Conditions, model: &Calibration, seed: u64) -> f6
     let mut heading = rig.fused.yaw_rad;
     for _ in 0..4 {
         heading = wrap_angle(heading + core::f64::consts::FRAC_PI_2);
-        rig.controller.on_setpoint(&HeadingSetpoint {
-            mode: setpoint_mode::TURN_IN_PLACE,
-            yaw_rad: heading,
-            ..HeadingSetpoint::default()
-        });
+        rig.controller
+            .on_setpoint(&HeadingSetpoint {
+                mode: setpoint_mode::TURN_IN_PLACE,
+                yaw_rad: heading,
+                ..HeadingSetpoint::default()
+            })
+            .expect("a valid setpoint");
         for _ in 0..(6.0 / 0.015) as usize {
             rig.step();
         }
@@ -105,7 +107,10 @@ fn online(
     while rig.now_ns < end_ns {
         rig.step();
         match square.step(&rig.fused, rig.now_ns) {
-            Step::Send(setpoint) => rig.controller.on_setpoint(&setpoint),
+            Step::Send(setpoint) => rig
+                .controller
+                .on_setpoint(&setpoint)
+                .expect("a valid setpoint"),
             Step::Wait => {}
             Step::Done | Step::TurnTimedOut => {
                 square = Square::new(ONLINE_SIDE_M, 75.0, next_ccw);

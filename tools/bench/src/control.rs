@@ -43,7 +43,10 @@ pub fn test1_lateral_deviation() -> (f64, f64) {
         mode: setpoint_mode::HOLD_HEADING,
         ..HeadingSetpoint::default()
     };
-    closed.controller.on_setpoint(&setpoint);
+    closed
+        .controller
+        .on_setpoint(&setpoint)
+        .expect("a valid setpoint");
     for _ in 0..steps {
         closed.step();
     }
@@ -60,7 +63,9 @@ pub fn step_turn(gains: reckon_heading_controller::pid::PidGains) -> (f64, f64, 
         mode: setpoint_mode::TURN_IN_PLACE,
         ..HeadingSetpoint::default()
     };
-    run.controller.on_setpoint(&setpoint);
+    run.controller
+        .on_setpoint(&setpoint)
+        .expect("a valid setpoint");
     let mut overshoot: f64 = 0.0;
     let mut settled_at = None;
     let mut errors = Vec::new();

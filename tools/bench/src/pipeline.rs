@@ -568,7 +568,7 @@ fn event(
     .map_err(|e| anyhow::anyhow!("{e:?}"))
 }
 
-/// A peer on loopback (no multicast), listening on `port + listen`, connecting to the others.
+/// A peer on loopback (no multicast, no TLS), listening on `port + listen`, connecting to the others.
 fn zenoh_session(port: u16, listen: u16, connect: &[u16]) -> anyhow::Result<zenoh::Session> {
     reckon_bridge::session::open(&reckon_bridge::session::SessionOptions {
         connect: connect
@@ -578,6 +578,8 @@ fn zenoh_session(port: u16, listen: u16, connect: &[u16]) -> anyhow::Result<zeno
         listen: vec![format!("tcp/127.0.0.1:{}", port + listen)],
         multicast: false,
         zenoh_config: None,
+        // A transport comparison on loopback: plain TCP, like the other relays.
+        security: reckon_bridge::session::Security::Insecure,
     })
 }
 

@@ -142,10 +142,12 @@ impl Rig {
     }
 
     pub(crate) fn idle(&mut self, seconds: f64) {
-        self.controller.on_setpoint(&HeadingSetpoint {
-            mode: setpoint_mode::STOP,
-            ..HeadingSetpoint::default()
-        });
+        self.controller
+            .on_setpoint(&HeadingSetpoint {
+                mode: setpoint_mode::STOP,
+                ..HeadingSetpoint::default()
+            })
+            .expect("a valid setpoint");
         for _ in 0..(seconds * 1e9 / STEP_NS as f64) as usize {
             self.step();
         }
@@ -157,7 +159,10 @@ impl Rig {
         loop {
             self.step();
             match square.step(&self.fused, self.now_ns) {
-                Step::Send(setpoint) => self.controller.on_setpoint(&setpoint),
+                Step::Send(setpoint) => self
+                    .controller
+                    .on_setpoint(&setpoint)
+                    .expect("a valid setpoint"),
                 Step::Wait => {}
                 Step::Done => return true,
                 Step::TurnTimedOut => return false,

@@ -3,6 +3,7 @@
 mod calibrate;
 mod calibrate_odometry;
 mod doctor;
+mod fleet;
 mod inspect;
 mod log;
 mod mission;
@@ -116,6 +117,12 @@ enum Command {
     /// Look into MCAP recordings.
     #[command(subcommand)]
     Log(log::LogCommand),
+    /// The fleet's identities: a certificate authority, a key and certificate per robot and
+    /// station (mutual TLS between them), and the access rules made from them.
+    ///
+    /// Example: reckon fleet init ./fleet; reckon fleet issue robot robot1 --fleet ./fleet
+    #[command(subcommand)]
+    Fleet(fleet::FleetCommand),
     /// Stop every service and the daemon (or, without a daemon under the prefix, every robot
     /// of a `reckon up --robots N`).
     ///
@@ -144,6 +151,7 @@ fn main() {
         Command::Fault(command) => stack::fault(&prefix, &command),
         Command::Down(args) => stack::down(&prefix, &args),
         Command::Log(command) => log::log(&command),
+        Command::Fleet(command) => fleet::fleet(&command),
         Command::Report(args) => report::report(&args),
         Command::Replay(args) => replay::replay_command(&prefix, &args),
         Command::Doctor(args) => doctor::doctor(&prefix, &args),

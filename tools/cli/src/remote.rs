@@ -32,7 +32,21 @@ pub fn selector(robot: &str) -> anyhow::Result<&str> {
 
 /// Opens the ground station's Zenoh session.
 pub fn open(zenoh: &ZenohArgs) -> anyhow::Result<zenoh::Session> {
-    reckon_bridge::session::open(&zenoh.options())
+    Ok(open_as(zenoh)?.0)
+}
+
+/// Opens the ground station's Zenoh session; also the name it sends under (its
+/// certificate's, or `--as` / "insecure" without a fleet).
+pub fn open_as(zenoh: &ZenohArgs) -> anyhow::Result<(zenoh::Session, String)> {
+    let options = zenoh.options()?;
+    let name = match (&options.security, &zenoh.as_name) {
+        (reckon_bridge::session::Security::Insecure, Some(name)) => {
+            reckon_bridge::fleet::validate_name(name).map_err(|e| anyhow!("--as: {e}"))?;
+            name.clone()
+        }
+        _ => options.identity_name().to_string(),
+    };
+    Ok((reckon_bridge::session::open(&options)?, name))
 }
 
 fn nobody(robot: &str, what: &str) -> anyhow::Error {
@@ -167,18 +181,75 @@ pub fn status(robot: &str, json: bool, zenoh: &ZenohArgs) -> anyhow::Result<()> 
     if found.is_empty() {
         return Err(nobody(robot, "daemon/status"));
     }
+    // The bridges' certificates and the commands they took and refused, by sender.
+    let bridges = infos(&remote._session, robot).unwrap_or_default();
     for (id, status) in &found {
+        let info = bridges.get(id);
         if json {
             let mut value = crate::stack::status_json(status);
             value["robot"] = id.as_str().into();
+            if let Some(info) = info {
+                value["bridge"] = serde_json::json!({
+                    "certificate": info["certificate"],
+                    "security": info["security"],
+                    "in": info["in"],
+                });
+            }
             println!("{value}");
         } else {
             println!("robot {id}: reckond pid {}", status.daemon_pid);
             crate::stack::print_status_table(status);
+            if let Some(info) = info {
+                println!("{}", bridge_summary(info));
+            }
             println!();
         }
     }
     Ok(())
+}
+
+/// One line per command topic: the bridge's certificate, and each sender's commands taken
+/// and refused by reason.
+fn bridge_summary(info: &serde_json::Value) -> String {
+    let mut text = format!(
+        "bridge: certificate {} ({})",
+        info["certificate"].as_str().unwrap_or("?"),
+        info["security"].as_str().unwrap_or("?")
+    );
+    for route in info["in"].as_array().into_iter().flatten() {
+        let senders: Vec<String> = route["senders"]
+            .as_object()
+            .into_iter()
+            .flatten()
+            .map(|(sender, stats)| {
+                let refused: Vec<String> = stats["refused"]
+                    .as_object()
+                    .into_iter()
+                    .flatten()
+                    .map(|(reason, n)| format!("{reason} {n}"))
+                    .collect();
+                if refused.is_empty() {
+                    format!("{sender}: {} taken", stats["published"])
+                } else {
+                    format!(
+                        "{sender}: {} taken, refused {}",
+                        stats["published"],
+                        refused.join(", ")
+                    )
+                }
+            })
+            .collect();
+        text.push_str(&format!(
+            "\n{}: {}",
+            route["topic"].as_str().unwrap_or("?"),
+            if senders.is_empty() {
+                "no commands yet".to_string()
+            } else {
+                senders.join("; ")
+            }
+        ));
+    }
+    text
 }
 
 /// A subscription to one topic of one robot (or of every robot).
@@ -399,8 +470,10 @@ impl TopicVisitor for Publish<'_> {
         if !(self.rate > 0.0 && self.rate <= 1000.0) {
             bail!("--rate must be in (0, 1000], got {}", self.rate);
         }
-        let session = open(self.zenoh)?;
-        let key = keys::topic_key(robot, topic.name);
+        let (session, station) = open_as(self.zenoh)?;
+        // Under this station's name: the robot's access rules let only its certificate use it,
+        // and the bridge limits and counts each sender on its own.
+        let key = reckon_bridge::fleet::command_key(robot, topic.name, &station);
         let publisher = session
             .declare_publisher(key.clone())
             .wait()

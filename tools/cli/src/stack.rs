@@ -70,6 +70,8 @@ pub fn up(prefix: &Prefix, args: &UpArgs) -> anyhow::Result<()> {
 
 /// A robot of `reckon up --robots N`.
 struct Robot {
+    /// Its place among the robots (0-based).
+    index: usize,
     id: String,
     prefix: Prefix,
     child: Option<std::process::Child>,
@@ -92,9 +94,88 @@ fn prefix_lines(input: impl std::io::Read, label: &str, to_stderr: bool) {
     }
 }
 
+/// The name of the operator station of a `reckon up --robots N`'s development fleet.
+pub const DEV_STATION: &str = "ground";
+
+/// The development fleet of `reckon up --robots N` under `prefix`: in the stack's runtime
+/// directory (private), made on first use, with a certificate for each robot id and one
+/// operator station ([`DEV_STATION`]) that the tools on this machine use by themselves.
+/// Returns its directory and, unless `listen_given`, the endpoint each robot listens on
+/// (loopback, a free port; written to the fleet's `endpoints` for the tools).
+fn dev_fleet(
+    prefix: &Prefix,
+    ids: &[String],
+    listen_given: bool,
+) -> anyhow::Result<(PathBuf, Vec<String>)> {
+    use reckon_bridge::fleet::{self, Role};
+    use reckon_bridge::session::{DEV_ENDPOINTS, DEV_FLEET};
+    let run_dir = reckon_kit::paths::runtime_dir(prefix);
+    reckon_kit::paths::ensure_private_dir(&run_dir, true)?;
+    let dir = run_dir.join(DEV_FLEET);
+    if !dir.join(fleet::MANIFEST).exists() {
+        fleet::init(&dir, "dev")?;
+    }
+    let manifest = fleet::read_manifest(&dir)?;
+    for (name, role) in ids
+        .iter()
+        .map(|id| (id.as_str(), Role::Robot))
+        .chain([(DEV_STATION, Role::Operator)])
+    {
+        match manifest.member(name) {
+            Some(member) if member.role == role => {}
+            Some(member) => bail!(
+                "{}: {name:?} is a {} there, not a {}",
+                dir.display(),
+                member.role.name(),
+                role.name()
+            ),
+            None => {
+                fleet::issue(&dir, name, role, 1)?;
+            }
+        }
+    }
+    let mut endpoints = Vec::new();
+    for _ in ids.iter().filter(|_| !listen_given) {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|listener| listener.local_addr())
+            .context("finding a free loopback port")?
+            .port();
+        endpoints.push(format!("tls/127.0.0.1:{port}"));
+    }
+    let text = format!(
+        "# The robots of `reckon up --robots {}` listen here (tools on this machine connect to them).\n{}\n",
+        ids.len(),
+        endpoints.join("\n")
+    );
+    reckon_kit::paths::write_atomic(&dir.join(DEV_ENDPOINTS), text.as_bytes())?;
+    Ok((dir, endpoints))
+}
+
 fn up_robots(prefix: &Prefix, args: &UpArgs, count: u32) -> anyhow::Result<()> {
     use signal_hook::consts::{SIGCHLD, SIGINT, SIGTERM};
     let daemon = daemon_path()?;
+    let ids: Vec<String> = (1..=count)
+        .map(|index| format!("{}{index}", args.robot_name))
+        .collect();
+    for id in &ids {
+        reckon_kit::validate_robot_id(id).map_err(|e| anyhow!("--robot-name: {e}"))?;
+    }
+    let insecure = std::env::var("RECKON_ZENOH_INSECURE")
+        .is_ok_and(|v| matches!(v.as_str(), "1" | "true" | "yes" | "on"));
+    let explicit_fleet = std::env::var_os("RECKON_FLEET").is_some();
+    let explicit_listen = std::env::var_os("RECKON_ZENOH_LISTEN").is_some();
+    // The secure path by default: a development fleet (unless one is given, or insecure).
+    let (fleet_dir, endpoints) = if insecure || explicit_fleet {
+        (None, Vec::new())
+    } else {
+        let (dir, endpoints) = dev_fleet(prefix, &ids, explicit_listen)?;
+        eprintln!(
+            "reckon: development fleet in {} (robots {}, operator station {DEV_STATION}); `reckon swarm` on this machine uses it",
+            dir.display(),
+            ids.join(", ")
+        );
+        (Some(dir), endpoints)
+    };
     let mut signals = signal_hook::iterator::Signals::new([SIGCHLD, SIGINT, SIGTERM])?;
     let spawn = |robot: &Robot| -> anyhow::Result<std::process::Child> {
         let mut command = std::process::Command::new(&daemon);
@@ -106,6 +187,12 @@ fn up_robots(prefix: &Prefix, args: &UpArgs, count: u32) -> anyhow::Result<()> {
         ]);
         if let Some(config) = &args.config {
             command.arg(config);
+        }
+        if let Some(dir) = &fleet_dir {
+            command.env("RECKON_FLEET", dir);
+            if let Some(endpoint) = endpoints.get(robot.index) {
+                command.env("RECKON_ZENOH_LISTEN", endpoint);
+            }
         }
         command
             .stdout(std::process::Stdio::piped())
@@ -125,11 +212,10 @@ fn up_robots(prefix: &Prefix, args: &UpArgs, count: u32) -> anyhow::Result<()> {
         Ok(child)
     };
     let mut robots = Vec::new();
-    for index in 1..=count {
-        let id = format!("{}{index}", args.robot_name);
-        reckon_kit::validate_robot_id(&id).map_err(|e| anyhow!("--robot-name: {e}"))?;
+    for (index, id) in ids.into_iter().enumerate() {
         let robot_prefix = Prefix::new(&format!("{}{id}_", prefix.as_str()))?;
         let mut robot = Robot {
+            index,
             id,
             prefix: robot_prefix,
             child: None,

@@ -45,12 +45,17 @@ enum Message {
         robot: String,
         present: bool,
     },
+    Info(serde_json::Value),
 }
+
+/// How often the bridges' `@info` is asked for (their certificates and refused commands).
+const INFO_PERIOD: Duration = Duration::from_secs(2);
 
 pub fn swarm(args: &SwarmArgs) -> anyhow::Result<()> {
     let session = crate::remote::open(&args.zenoh)?;
     let (sender, receiver) = mpsc::sync_channel::<Message>(4096);
     let samples = sender.clone();
+    let sender_for_info = sender.clone();
     // Every sample of every robot: the bridges forward a few per second each.
     let _subscriber = session
         .declare_subscriber(keys::topic_key("*", "**"))
@@ -78,6 +83,34 @@ pub fn swarm(args: &SwarmArgs) -> anyhow::Result<()> {
         .wait()
         .map_err(|e| anyhow!("watching the robots' bridges: {e}"))?;
 
+    // The bridges' info, on a thread of its own: a slow reply never holds the table back.
+    let infos = sender_for_info;
+    {
+        let session = session.clone();
+        std::thread::Builder::new()
+            .name("swarm-info".into())
+            .spawn(move || {
+                loop {
+                    if let Ok(replies) = session
+                        .get(keys::info_key("*"))
+                        .timeout(Duration::from_secs(1))
+                        .wait()
+                    {
+                        while let Ok(reply) = replies.recv() {
+                            let Ok(sample) = reply.result() else { continue };
+                            let text = sample.payload().try_to_string().unwrap_or_default();
+                            if let Ok(info) = serde_json::from_str(&text)
+                                && infos.send(Message::Info(info)).is_err()
+                            {
+                                return;
+                            }
+                        }
+                    }
+                    std::thread::sleep(INFO_PERIOD);
+                }
+            })?;
+    }
+
     let stop = reckon_kit::signals::StopFlag::install()?;
     let mut swarm = Swarm::new(args.silence_ms.max(1) * 1_000_000);
     let refresh = Duration::from_millis(args.refresh_ms.clamp(20, 60_000));
@@ -102,6 +135,7 @@ pub fn swarm(args: &SwarmArgs) -> anyhow::Result<()> {
             Ok(Message::Token { robot, present }) => {
                 swarm.on_token(&robot, present, reckon_kit::monotonic_ns())
             }
+            Ok(Message::Info(info)) => swarm.on_info(&info, reckon_kit::monotonic_ns()),
             Err(mpsc::RecvTimeoutError::Timeout) => Vec::new(),
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         };
@@ -120,10 +154,11 @@ pub fn swarm(args: &SwarmArgs) -> anyhow::Result<()> {
         }
         if args.json {
             let robots: Vec<_> = swarm.robots().map(|r| r.json(now_ns)).collect();
+            let flagged: Vec<_> = swarm.flagged().map(|r| r.json(now_ns)).collect();
             writeln!(
                 out,
                 "{}",
-                serde_json::json!({"robots": robots, "at_ns": now_ns})
+                serde_json::json!({"robots": robots, "flagged": flagged, "at_ns": now_ns})
             )?;
             out.flush()?;
             if once_done {
@@ -187,8 +222,17 @@ fn report(
 /// The table.
 fn table(swarm: &Swarm, now_ns: u64) -> String {
     let mut text = format!(
-        "{:<12} {:<5} {:>8} {:>8} {:>8} {:>7} {:>8}  {:<24} {:>9}\n",
-        "ROBOT", "STATE", "X_M", "Y_M", "YAW_DEG", "SPEED", "BATTERY", "SERVICES", "LAST_SEEN"
+        "{:<12} {:<5} {:>8} {:>8} {:>8} {:>7} {:>8}  {:<24} {:>9}  {}\n",
+        "ROBOT",
+        "STATE",
+        "X_M",
+        "Y_M",
+        "YAW_DEG",
+        "SPEED",
+        "BATTERY",
+        "SERVICES",
+        "LAST_SEEN",
+        "CERTIFICATE"
     );
     let number = |value: Option<f64>, digits: usize| {
         value.map_or("-".to_string(), |v| format!("{v:.digits$}"))
@@ -202,7 +246,7 @@ fn table(swarm: &Swarm, now_ns: u64) -> String {
             None => "-".into(),
         };
         text.push_str(&format!(
-            "{:<12} {:<5} {:>8} {:>8} {:>8} {:>7} {:>8}  {:<24} {:>7.1} s\n",
+            "{:<12} {:<5} {:>8} {:>8} {:>8} {:>7} {:>8}  {:<24} {:>7.1} s  {}\n",
             robot.id,
             if robot.lost() { "LOST" } else { "ok" },
             number(robot.pose.map(|p| p.x_m), 3),
@@ -214,7 +258,20 @@ fn table(swarm: &Swarm, now_ns: u64) -> String {
                 .map_or("-".to_string(), |b| format!("{b:.0}%")),
             services,
             now_ns.saturating_sub(robot.last_seen_ns) as f64 / 1e9,
+            robot.certificate.as_deref().unwrap_or("-"),
         ));
+        if !robot.commands_refused.is_empty() {
+            let senders: Vec<String> = robot
+                .commands_refused
+                .iter()
+                .map(|(sender, n)| format!("{sender} {n}"))
+                .collect();
+            text.push_str(&format!(
+                "{:<12} commands refused: {}\n",
+                "",
+                senders.join(", ")
+            ));
+        }
         if let Some(rejection) = &robot.last_rejection {
             text.push_str(&format!(
                 "{:<12} refused {} messages: {rejection}\n",
@@ -222,8 +279,15 @@ fn table(swarm: &Swarm, now_ns: u64) -> String {
             ));
         }
     }
+    for robot in swarm.flagged() {
+        text.push_str(&format!(
+            "FLAGGED {}: {}\n",
+            robot.id,
+            robot.flagged.as_deref().unwrap_or("")
+        ));
+    }
     if !any {
-        text.push_str("(no robot seen yet: bridges are found by multicast on this network, or give --connect)\n");
+        text.push_str("(no robot seen yet: give --connect tls/HOST:PORT of a robot, or run on the machine of a `reckon up --robots N`)\n");
     }
     text
 }

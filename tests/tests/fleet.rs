@@ -1,0 +1,564 @@
+//! A fleet across real network namespaces: two robots, an operator station, an observer
+//! station and an intruder, each in a namespace of its own, joined by a bridge in a sixth
+//! (veth pairs; all made by this test and removed after it, also on failure). Everything
+//! between them is mutual TLS with the fleet's certificates and the access rules made from
+//! the fleet (deny by default).
+//!
+//! - The operator's station sees both robots (with their certificates) and turns one of them;
+//!   the other does not move.
+//! - The observer watches every robot; its setpoints are refused and counted.
+//! - The intruder reaches every robot's address. As a bare Zenoh peer (Python
+//!   `eclipse-zenoh`, no reckon code) over plain TCP, over TLS without a certificate and over
+//!   TLS with a certificate of another CA named like the operator, it gets no session, no
+//!   sample, no `@info` reply and no liveliness token, and its setpoints (with the right
+//!   layout fingerprint) move no robot (the simulator's truth). A fake robot it declares
+//!   never appears in `reckon swarm`.
+//! - A fleet member abusing its certificate: the observer declares a fake robot and puts
+//!   under the operator's name; robot 2 puts setpoints to robot 1. The access rules drop all
+//!   of it.
+//!
+//! Skipped, with a message, where namespaces cannot be made (not root, no `ip`).
+
+use reckon_ipc_types::{HeadingSetpoint, setpoint_mode};
+use reckon_tests::{Harness, bin, python, wait_until};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The members, in address order (10.77.0.1 …) and namespace order.
+const MEMBERS: [&str; 5] = ["r1", "r2", "op", "eye", "intruder"];
+const PORT: u16 = 7447;
+
+fn address(member: &str) -> String {
+    let index = MEMBERS.iter().position(|m| *m == member).unwrap() + 1;
+    format!("10.77.0.{index}")
+}
+
+fn endpoint(member: &str) -> String {
+    format!("tls/{}:{PORT}", address(member))
+}
+
+fn ip(args: &[&str]) -> Result<(), String> {
+    let output = Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("ip: {e}"))?;
+    if output.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "ip {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&output.stderr).trim()
+        ))
+    }
+}
+
+/// Six namespaces (a hub with a bridge, one per member), removed on drop.
+struct Network {
+    hub: String,
+    names: Vec<String>,
+}
+
+impl Network {
+    fn new() -> Result<Self, String> {
+        let tag = format!("rkf{:x}", std::process::id());
+        let mut network = Network {
+            hub: format!("{tag}hub"),
+            names: Vec::new(),
+        };
+        ip(&["netns", "add", &network.hub])?;
+        ip(&["-n", &network.hub, "link", "add", "br0", "type", "bridge"])?;
+        ip(&["-n", &network.hub, "link", "set", "br0", "up"])?;
+        for (index, member) in MEMBERS.iter().enumerate() {
+            let name = format!("{tag}{member}");
+            ip(&["netns", "add", &name])?;
+            network.names.push(name.clone());
+            let port = format!("p{index}");
+            ip(&[
+                "link",
+                "add",
+                "eth0",
+                "netns",
+                &name,
+                "type",
+                "veth",
+                "peer",
+                "name",
+                &port,
+                "netns",
+                &network.hub,
+            ])?;
+            ip(&["-n", &network.hub, "link", "set", &port, "master", "br0"])?;
+            ip(&["-n", &network.hub, "link", "set", &port, "up"])?;
+            let cidr = format!("{}/24", address(member));
+            ip(&["-n", &name, "addr", "add", &cidr, "dev", "eth0"])?;
+            ip(&["-n", &name, "link", "set", "eth0", "up"])?;
+            ip(&["-n", &name, "link", "set", "lo", "up"])?;
+        }
+        Ok(network)
+    }
+
+    fn namespace(&self, member: &str) -> &str {
+        let index = MEMBERS.iter().position(|m| *m == member).unwrap();
+        &self.names[index]
+    }
+
+    /// `program` inside `member`'s namespace.
+    fn command(&self, member: &str, program: &Path) -> Command {
+        let mut command = Command::new("ip");
+        command
+            .args(["netns", "exec", self.namespace(member)])
+            .arg(program);
+        command
+    }
+}
+
+impl Drop for Network {
+    fn drop(&mut self) {
+        // Deleting a namespace deletes its end of each veth pair, and with it the other end.
+        for name in self.names.iter().chain([&self.hub]) {
+            let _ = ip(&["netns", "delete", name]);
+        }
+    }
+}
+
+fn reckon_in(harness: &Harness, network: &Network, member: &str, fleet: &Path) -> Command {
+    let mut command = network.command(member, &bin("reckon"));
+    command
+        .env("RECKON_PREFIX", format!("{}{member}_", harness.prefix))
+        .env("RECKON_FLEET", fleet)
+        .env("RECKON_FLEET_AS", member)
+        .env("RUST_LOG", "warn")
+        .current_dir(&harness.dir);
+    command
+}
+
+fn fleet_cli(harness: &Harness, args: &[&str]) {
+    let (ok, stdout, stderr) = harness.reckon(args);
+    assert!(ok, "reckon {args:?}: {stdout}{stderr}");
+}
+
+/// The simulator's truth of robot `member`: (x, y, yaw).
+fn truth(harness: &Harness, member: &str) -> (f64, f64, f64) {
+    let mut command = harness.command("reckon");
+    command
+        .env("RECKON_PREFIX", format!("{}{member}_", harness.prefix))
+        .args(["echo", "sim/truth", "-n", "1", "--json", "--timeout-s", "5"]);
+    let output = harness.run(command);
+    let value: Value = serde_json::from_slice(&output.stdout).unwrap_or_else(|_| {
+        panic!(
+            "sim/truth of {member}: {}",
+            String::from_utf8_lossy(&output.stderr)
+        )
+    });
+    let number = |key: &str| value[key].as_f64().unwrap_or(f64::NAN);
+    (number("x_m"), number("y_m"), number("yaw_rad"))
+}
+
+fn moved(a: (f64, f64, f64), b: (f64, f64, f64)) -> (f64, f64) {
+    let distance = ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt();
+    let turn = (b.2 - a.2).sin().atan2((b.2 - a.2).cos()).abs();
+    (distance, turn)
+}
+
+/// A spin at full speed: what an attacker would send, in this build's layout.
+fn spin_bytes() -> (String, String) {
+    let setpoint = HeadingSetpoint {
+        mode: setpoint_mode::SPIN,
+        speed_mm_s: 300.0,
+        ..HeadingSetpoint::default()
+    };
+    let hex = |bytes: &[u8]| bytes.iter().map(|b| format!("{b:02x}")).collect::<String>();
+    (
+        hex(reckon_ipc_types::layout::as_bytes(&setpoint).expect("no padding")),
+        hex(&reckon_ipc_types::layout_fingerprint().to_le_bytes()),
+    )
+}
+
+/// Runs the bare Zenoh peer in `member`'s namespace; its JSON report.
+fn bare_peer(network: &Network, member: &str, args: &[String]) -> Value {
+    let python = python();
+    let program = PathBuf::from(python.get_program());
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/zenoh_peer.py");
+    let mut command = network.command(member, &program);
+    command.arg(script).args(args).stderr(Stdio::piped());
+    let output = command.output().expect("python");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    serde_json::from_str(stdout.lines().last().unwrap_or("")).unwrap_or_else(|_| {
+        panic!(
+            "zenoh_peer.py: {stdout}{}",
+            String::from_utf8_lossy(&output.stderr)
+        )
+    })
+}
+
+/// The bridge's `@info` of `robot` as the operator's tools see it.
+fn info(harness: &Harness, network: &Network, fleet: &Path, robot: &str) -> Value {
+    let mut command = reckon_in(harness, network, "op", fleet);
+    command.args([
+        "list",
+        "--remote",
+        robot,
+        "--json",
+        "--connect",
+        &endpoint(robot),
+    ]);
+    let output = harness.run(command);
+    serde_json::from_slice(&output.stdout).unwrap_or_else(|_| {
+        panic!(
+            "reckon list --remote {robot}: {}",
+            String::from_utf8_lossy(&output.stderr)
+        )
+    })
+}
+
+#[test]
+fn only_the_fleet_gets_a_session_and_only_operators_command() {
+    let harness = Harness::new("fleet_netns", Duration::from_secs(240));
+    let network = match Network::new() {
+        Ok(network) => network,
+        Err(error) => {
+            eprintln!("SKIPPED: cannot make network namespaces here ({error})");
+            return;
+        }
+    };
+    let fleet = harness.dir.join("fleet");
+    let fleet_text = fleet.to_string_lossy().to_string();
+    fleet_cli(&harness, &["fleet", "init", &fleet_text, "--name", "test"]);
+    for robot in ["r1", "r2"] {
+        fleet_cli(
+            &harness,
+            &["fleet", "issue", "robot", robot, "--fleet", &fleet_text],
+        );
+    }
+    for (station, role) in [("op", "operator"), ("eye", "observer")] {
+        fleet_cli(
+            &harness,
+            &[
+                "fleet",
+                "issue",
+                "station",
+                station,
+                "--role",
+                role,
+                "--fleet",
+                &fleet_text,
+            ],
+        );
+    }
+    // The intruder's own CA, with a station named like the operator.
+    let foreign = harness.dir.join("foreign");
+    let foreign_text = foreign.to_string_lossy().to_string();
+    fleet_cli(
+        &harness,
+        &["fleet", "init", &foreign_text, "--name", "evil"],
+    );
+    fleet_cli(
+        &harness,
+        &[
+            "fleet",
+            "issue",
+            "station",
+            "op",
+            "--role",
+            "operator",
+            "--fleet",
+            &foreign_text,
+        ],
+    );
+
+    // The robots: the simulator stack with its bridge, listening on their own address.
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/sim.toml");
+    for robot in ["r1", "r2"] {
+        let mut daemon = network.command(robot, &bin("reckond"));
+        daemon
+            .env("RECKON_PREFIX", format!("{}{robot}_", harness.prefix))
+            .env("RECKON_FLEET", &fleet)
+            .env("RECKON_ZENOH_LISTEN", endpoint(robot))
+            .env("RUST_LOG", "warn")
+            .env_remove("XDG_RUNTIME_DIR")
+            .env_remove("RECKON_RUN_DIR")
+            .args(["--enable", "bridge", "--robot-id", robot, config])
+            .current_dir(&harness.dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::from(
+                std::fs::File::create(harness.dir.join(format!("{robot}.log"))).unwrap(),
+            ));
+        harness.spawn(daemon);
+    }
+
+    // The operator's ground station.
+    let mut swarm = reckon_in(&harness, &network, "op", &fleet);
+    swarm.args([
+        "swarm",
+        "--json",
+        "--refresh-ms",
+        "200",
+        "--connect",
+        &format!("{},{}", endpoint("r1"), endpoint("r2")),
+    ]);
+    let (_, lines) = harness.spawn_with_stdout(swarm);
+    let mut snapshot = Value::Null;
+    let mut read_until = |timeout: Duration, done: &dyn Fn(&Value) -> bool| -> Value {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if let Some(line) = lines.next_line(Duration::from_millis(300))
+                && let Ok(value) = serde_json::from_str::<Value>(&line)
+                && value.get("robots").is_some()
+            {
+                snapshot = value;
+                if done(&snapshot) {
+                    break;
+                }
+            }
+        }
+        snapshot.clone()
+    };
+    let both = |s: &Value| {
+        ["r1", "r2"].iter().all(|id| {
+            s["robots"].as_array().is_some_and(|robots| {
+                robots.iter().any(|r| {
+                    r["robot"] == *id
+                        && r["pose_sequence"].as_u64().is_some()
+                        && r["certificate"] == *id
+                })
+            })
+        })
+    };
+    let seen = read_until(Duration::from_secs(90), &both);
+    assert!(
+        both(&seen),
+        "the operator does not see both robots with their certificates: {seen}\nr1.log:\n{}",
+        std::fs::read_to_string(harness.dir.join("r1.log")).unwrap_or_default()
+    );
+
+    // The intruder, three ways, while the truth is watched.
+    let before = (truth(&harness, "r1"), truth(&harness, "r2"));
+    let (payload, attachment) = spin_bytes();
+    let mut attack = vec![
+        "--payload".to_string(),
+        payload.clone(),
+        "--attachment".to_string(),
+        attachment.clone(),
+    ];
+    for robot in ["r1", "r2"] {
+        for sender in ["op", "intruder"] {
+            attack.extend([
+                "--put".into(),
+                format!("reckon/{robot}/control/setpoint/{sender}"),
+            ]);
+        }
+        attack.extend(["--put".into(), format!("reckon/{robot}/control/setpoint")]);
+    }
+    let foreign_op = foreign.join("members/op");
+    let ways: Vec<(&str, Vec<String>)> = vec![
+        (
+            "plain TCP",
+            vec![
+                "--connect".into(),
+                format!("tcp/{}:{PORT}", address("r1")),
+                "--connect".into(),
+                format!("tcp/{}:{PORT}", address("r2")),
+            ],
+        ),
+        (
+            "TLS with another CA's certificate named op",
+            vec![
+                "--connect".into(),
+                endpoint("r1"),
+                "--connect".into(),
+                endpoint("r2"),
+                "--ca".into(),
+                foreign.join("ca.pem").to_string_lossy().into(),
+                "--cert".into(),
+                foreign_op.join("cert.pem").to_string_lossy().into(),
+                "--key".into(),
+                foreign_op.join("key.pem").to_string_lossy().into(),
+            ],
+        ),
+        (
+            "TLS trusting the fleet's CA but with no certificate of its own",
+            vec![
+                "--connect".into(),
+                endpoint("r1"),
+                "--ca".into(),
+                fleet.join("ca.pem").to_string_lossy().into(),
+                "--cert".into(),
+                foreign_op.join("cert.pem").to_string_lossy().into(),
+                "--key".into(),
+                foreign_op.join("key.pem").to_string_lossy().into(),
+            ],
+        ),
+    ];
+    for (way, connect) in &ways {
+        let mut args = connect.clone();
+        args.extend(attack.iter().cloned());
+        let got = bare_peer(&network, "intruder", &args);
+        eprintln!("intruder over {way}: {got}");
+        assert_eq!(got["peers"], 0, "{way}: a session: {got}");
+        assert_eq!(got["robot_samples"], 0, "{way}: samples: {got}");
+        assert_eq!(got["info_replies"], 0, "{way}: info: {got}");
+        assert_eq!(got["tokens"], serde_json::json!([]), "{way}: tokens: {got}");
+    }
+
+    // Fleet members abusing their certificates: the observer poses as a robot and puts under
+    // the operator's name; robot 2's certificate puts setpoints to robot 1.
+    let member = |name: &str| {
+        let dir = fleet.join("members").join(name);
+        vec![
+            "--ca".to_string(),
+            fleet.join("ca.pem").to_string_lossy().into(),
+            "--cert".into(),
+            dir.join("cert.pem").to_string_lossy().into(),
+            "--key".into(),
+            dir.join("key.pem").to_string_lossy().into(),
+        ]
+    };
+    let mut args = vec!["--connect".to_string(), endpoint("r1")];
+    args.extend(member("eye"));
+    args.extend([
+        "--fake-robot".into(),
+        "ghost".into(),
+        "--put".into(),
+        "reckon/r1/control/setpoint/op".into(),
+        "--put".into(),
+        "reckon/r1/control/setpoint".into(),
+        "--payload".into(),
+        payload.clone(),
+        "--attachment".into(),
+        attachment.clone(),
+    ]);
+    let observer = bare_peer(&network, "eye", &args);
+    eprintln!("observer's certificate, misused: {observer}");
+    assert_eq!(
+        observer["peers"], 1,
+        "the observer gets a session: {observer}"
+    );
+    assert!(
+        observer["robot_samples"].as_u64() > Some(0) && observer["info_replies"].as_u64() > Some(0),
+        "an observer watches: {observer}"
+    );
+    let mut args = vec!["--connect".to_string(), endpoint("r1")];
+    args.extend(member("r2"));
+    args.extend([
+        "--fake-robot".into(),
+        "r2".into(),
+        "--put".into(),
+        "reckon/r1/control/setpoint/r2".into(),
+        "--put".into(),
+        "reckon/r1/control/setpoint/op".into(),
+        "--payload".into(),
+        payload.clone(),
+        "--attachment".into(),
+        attachment.clone(),
+    ]);
+    let robot = bare_peer(&network, "r2", &args);
+    eprintln!("robot 2's certificate against robot 1: {robot}");
+    assert_eq!(
+        robot["robot_samples"], 0,
+        "robots see nothing of robots: {robot}"
+    );
+
+    let after = (truth(&harness, "r1"), truth(&harness, "r2"));
+    for (name, a, b) in [("r1", before.0, after.0), ("r2", before.1, after.1)] {
+        let (distance_m, turn_rad) = moved(a, b);
+        assert!(
+            distance_m < 0.01 && turn_rad < 0.02,
+            "{name} moved {distance_m:.3} m / {turn_rad:.3} rad under attack"
+        );
+    }
+    let ghost = read_until(Duration::from_secs(3), &|_| false);
+    let text = ghost.to_string();
+    assert!(
+        !text.contains("ghost") && !text.contains("intruder"),
+        "a fake robot appears in the swarm: {ghost}"
+    );
+    let r1 = info(&harness, &network, &fleet, "r1");
+    let senders = &r1["in"][0]["senders"];
+    assert!(
+        senders.get("op").is_none()
+            && senders.get("r2").is_none()
+            && senders.get("intruder").is_none(),
+        "setpoints under another's name, or from a robot, reached the bridge: {senders}"
+    );
+    assert!(
+        senders["eye"].is_null(),
+        "the observer's puts under other names were dropped before the bridge: {senders}"
+    );
+
+    // The observer's own setpoints: refused and counted by reason and sender.
+    let mut send = reckon_in(&harness, &network, "eye", &fleet);
+    send.args([
+        "pub",
+        "control/setpoint",
+        r#"{"mode":3,"speed_mm_s":300}"#,
+        "--remote",
+        "r1",
+        "--rate",
+        "20",
+        "--count",
+        "20",
+        "--connect",
+        &endpoint("r1"),
+    ]);
+    let output = harness.run(send);
+    assert!(
+        output.status.success(),
+        "reckon pub as the observer: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let r1 = info(&harness, &network, &fleet, "r1");
+    let eye = &r1["in"][0]["senders"]["eye"];
+    assert!(
+        eye["refused"]["not-an-operator"].as_u64() >= Some(15) && eye["published"] == 0,
+        "the observer's setpoints are refused and counted: {eye}"
+    );
+
+    // The operator turns r2; r1 stays.
+    let r1_before = truth(&harness, "r1");
+    let r2_before = truth(&harness, "r2");
+    let mut send = reckon_in(&harness, &network, "op", &fleet);
+    send.args([
+        "pub",
+        "control/setpoint",
+        r#"{"mode":2,"yaw_rad":1.5708}"#,
+        "--remote",
+        "r2",
+        "--rate",
+        "5",
+        "--count",
+        "25",
+        "--connect",
+        &endpoint("r2"),
+    ]);
+    let output = harness.run(send);
+    assert!(
+        output.status.success(),
+        "reckon pub as the operator: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let turned = wait_until(Duration::from_secs(20), || {
+        moved(r2_before, truth(&harness, "r2")).1 > 0.5
+    });
+    let r2_after = truth(&harness, "r2");
+    assert!(
+        turned,
+        "the operator's setpoints did not turn r2: {r2_before:?} -> {r2_after:?}"
+    );
+    let (distance_m, turn_rad) = moved(r1_before, truth(&harness, "r1"));
+    assert!(
+        distance_m < 0.01 && turn_rad < 0.02,
+        "r1 moved {distance_m:.3} m / {turn_rad:.3} rad"
+    );
+    let r2 = info(&harness, &network, &fleet, "r2");
+    assert!(
+        r2["in"][0]["senders"]["op"]["published"].as_u64() > Some(0),
+        "{r2}"
+    );
+    eprintln!(
+        "r2 turned {:.1}° on the operator's setpoints; the observer's refused: {eye}",
+        moved(r2_before, r2_after).1.to_degrees()
+    );
+}
