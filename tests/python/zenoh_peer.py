@@ -5,7 +5,7 @@ under a made-up id), and put setpoints on the keys it is given. It prints one JS
 what it got.
 
     zenoh_peer.py --connect tls/10.0.0.1:7447 [--ca ca.pem --cert cert.pem --key key.pem]
-                  --put KEY --payload HEX --attachment HEX [--seconds 3]
+                  --put KEY (--payload HEX | --payload-size N) --attachment HEX [--seconds 3]
 """
 
 import argparse
@@ -23,6 +23,7 @@ def main():
     parser.add_argument("--key")
     parser.add_argument("--put", action="append", default=[])
     parser.add_argument("--payload", default="")
+    parser.add_argument("--payload-size", type=int, help="zeros of this size instead of --payload")
     parser.add_argument("--attachment", default="")
     parser.add_argument("--fake-robot", default="intruder")
     parser.add_argument("--seconds", type=float, default=3.0)
@@ -56,7 +57,7 @@ def main():
         "reckon/*/@alive", lambda s: tokens.append(str(s.key_expr)), history=True
     )
     fake_token = session.liveliness().declare_token(f"reckon/{args.fake_robot}/@alive")
-    payload = bytes.fromhex(args.payload)
+    payload = bytes(args.payload_size) if args.payload_size else bytes.fromhex(args.payload)
     attachment = bytes.fromhex(args.attachment)
     end = time.time() + args.seconds
     info = 0

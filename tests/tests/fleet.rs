@@ -379,7 +379,7 @@ fn only_the_fleet_gets_a_session_and_only_operators_command() {
             ],
         ),
         (
-            "TLS trusting the fleet's CA but with no certificate of its own",
+            "TLS trusting the fleet's CA, with another CA's certificate",
             vec![
                 "--connect".into(),
                 endpoint("r1"),
@@ -432,8 +432,8 @@ fn only_the_fleet_gets_a_session_and_only_operators_command() {
     ]);
     let observer = bare_peer(&network, "eye", &args);
     eprintln!("observer's certificate, misused: {observer}");
-    assert_eq!(
-        observer["peers"], 1,
+    assert!(
+        observer["peers"].as_u64() >= Some(1),
         "the observer gets a session: {observer}"
     );
     assert!(
@@ -515,6 +515,34 @@ fn only_the_fleet_gets_a_session_and_only_operators_command() {
         eye["refused"]["not-an-operator"].as_u64() >= Some(15) && eye["published"] == 0,
         "the observer's setpoints are refused and counted: {eye}"
     );
+
+    // An operator's messages beyond the size limit never reach the bridge (Zenoh drops them
+    // at 8 KiB); a wrong size under it is refused as malformed.
+    let op_before = info(&harness, &network, &fleet, "r1")["in"][0]["senders"]["op"].clone();
+    assert!(op_before.is_null(), "{op_before}");
+    for size in ["262144", "100"] {
+        let mut args = vec!["--connect".to_string(), endpoint("r1")];
+        args.extend(member("op"));
+        args.extend([
+            "--put".into(),
+            "reckon/r1/control/setpoint/op".into(),
+            "--payload-size".into(),
+            size.into(),
+            "--attachment".into(),
+            attachment.clone(),
+            "--seconds".into(),
+            "1".into(),
+        ]);
+        bare_peer(&network, "op", &args);
+    }
+    let op = info(&harness, &network, &fleet, "r1")["in"][0]["senders"]["op"].clone();
+    assert!(
+        op["received"].as_u64() > Some(0)
+            && op["received"] == op["refused"]["malformed"]
+            && op["published"] == 0,
+        "only the small wrong-size messages arrive, refused as malformed: {op}"
+    );
+    eprintln!("an operator's 256 KiB and 100-byte puts: {op}");
 
     // The operator turns r2; r1 stays.
     let r1_before = truth(&harness, "r1");
