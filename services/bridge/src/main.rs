@@ -21,10 +21,8 @@ use reckon_bridge::{command, keys};
 use reckon_ipc_types::command::SetpointRefusal;
 use reckon_ipc_types::registry::{self, TopicVisitor};
 use reckon_ipc_types::{HeadingSetpoint, Sample, Topic, heartbeat_state};
-use reckon_kit::topic::SubscriberOptions;
-use reckon_kit::{
-    CommonArgs, HeartbeatPublisher, Ipc, IpcNode, Prefix, TopicPublisher, TopicSubscriber,
-};
+use reckon_kit::topic::{SubscriberOptions, Watcher};
+use reckon_kit::{CommonArgs, HeartbeatPublisher, Ipc, IpcNode, Prefix, TopicPublisher};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -66,7 +64,9 @@ struct OutStats {
 
 /// A subscriber of any topic, as the bridge forwards it.
 trait Forward {
-    fn listener(&self) -> &Listener<Ipc>;
+    /// The listener of a topic forwarded sample by sample; `None` for a downsampled topic,
+    /// read on its timer (no listener: its publisher does not wake the bridge at all).
+    fn listener(&self) -> Option<&Listener<Ipc>>;
     /// Every queued sample, within the rate limit.
     fn forward_each(&self, sender: &mut Sender, now_ns: u64);
     /// Only the newest queued sample.
@@ -111,9 +111,9 @@ impl Sender {
     }
 }
 
-impl<T: Sample> Forward for TopicSubscriber<T> {
-    fn listener(&self) -> &Listener<Ipc> {
-        TopicSubscriber::listener(self)
+impl<T: Sample> Forward for Watcher<T> {
+    fn listener(&self) -> Option<&Listener<Ipc>> {
+        Watcher::listener(self)
     }
 
     fn forward_each(&self, sender: &mut Sender, now_ns: u64) {
@@ -168,7 +168,7 @@ impl TopicVisitor for MakeForwarder<'_> {
                 history: 0,
             }
         };
-        let subscriber = TopicSubscriber::<T>::new(self.node, topic, options)?;
+        let subscriber = Watcher::<T>::new(self.node, topic, options, !downsampled)?;
         let key = keys::topic_key(self.robot, topic.name);
         let priority = if topic.rate_hz > 0.0 {
             Priority::Data
@@ -298,15 +298,14 @@ fn run(args: &Args) -> anyhow::Result<()> {
 
     let waitset = node.waitset()?;
     let mut guards = Vec::new();
-    for (forwarder, downsampled) in &forwarders {
-        let guard = if *downsampled {
-            None
-        } else {
-            Some(
+    for (forwarder, _) in &forwarders {
+        let guard = match forwarder.listener() {
+            Some(listener) => Some(
                 waitset
-                    .attach_notification(forwarder.listener())
+                    .attach_notification(listener)
                     .map_err(|e| anyhow!("{e:?}"))?,
-            )
+            ),
+            None => None,
         };
         guards.push(guard);
     }

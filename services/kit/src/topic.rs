@@ -238,6 +238,86 @@ impl SubscriberOptions {
     }
 }
 
+/// How often a watching tool drains its topics by default (see [`Watcher`]).
+pub const WATCH_PERIOD: Duration = Duration::from_millis(20);
+
+/// A tool's view of one topic: by default a [`TopicReader`] drained every [`WATCH_PERIOD`]
+/// (no listener: the publisher wakes only the services that act on each sample, so a dozen
+/// watching tools cost the control loop nothing), or, asked for (`--wake`), a
+/// [`TopicSubscriber`] woken on every sample.
+pub enum Watcher<T: Sample> {
+    /// Drained on the tool's timer.
+    Polled(TopicReader<T>),
+    /// Woken per sample.
+    Woken(Box<TopicSubscriber<T>>),
+}
+
+impl<T: Sample> std::fmt::Debug for Watcher<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Watcher::Polled(reader) => reader.fmt(f),
+            Watcher::Woken(subscriber) => subscriber.fmt(f),
+        }
+    }
+}
+
+impl<T: Sample> Watcher<T> {
+    /// Opens `topic` (created if missing), woken per sample only if `wake`.
+    pub fn new(
+        node: &IpcNode,
+        topic: &'static Topic,
+        options: SubscriberOptions,
+        wake: bool,
+    ) -> anyhow::Result<Self> {
+        Ok(if wake {
+            Watcher::Woken(Box::new(TopicSubscriber::new(node, topic, options)?))
+        } else {
+            Watcher::Polled(TopicReader::new(node, topic, options)?)
+        })
+    }
+
+    /// Opens an existing topic, woken per sample only if `wake`.
+    pub fn open_existing(
+        node: &IpcNode,
+        topic: &'static Topic,
+        options: SubscriberOptions,
+        wake: bool,
+    ) -> anyhow::Result<Self> {
+        Ok(if wake {
+            Watcher::Woken(Box::new(TopicSubscriber::open_existing(
+                node, topic, options,
+            )?))
+        } else {
+            Watcher::Polled(TopicReader::open_existing(node, topic, options)?)
+        })
+    }
+
+    /// The listener to attach, when woken per sample; `None`: attach an interval of
+    /// [`WATCH_PERIOD`] instead.
+    pub fn listener(&self) -> Option<&Listener<Ipc>> {
+        match self {
+            Watcher::Polled(_) => None,
+            Watcher::Woken(subscriber) => Some(subscriber.listener()),
+        }
+    }
+
+    /// Publishers connected now.
+    pub fn publisher_count(&self) -> usize {
+        match self {
+            Watcher::Polled(reader) => reader.publisher_count(),
+            Watcher::Woken(subscriber) => subscriber.publisher_count(),
+        }
+    }
+
+    /// Takes every queued sample, oldest first.
+    pub fn drain(&self, on_sample: impl FnMut(&T)) -> anyhow::Result<usize> {
+        match self {
+            Watcher::Polled(reader) => reader.drain(on_sample),
+            Watcher::Woken(subscriber) => subscriber.drain(on_sample),
+        }
+    }
+}
+
 /// Receives samples of one topic without waking on them: for a process that drains its
 /// queues on its own timer (the Foxglove live view). It registers no listener, so the
 /// publisher's notification wakes only the processes that act on each sample.

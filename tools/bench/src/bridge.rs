@@ -137,7 +137,7 @@ fn bridged(bin_dir: &Path, seconds: f64, config: Option<&Path>) -> anyhow::Resul
     let (costs, _) = whole_stack(
         bin_dir,
         seconds,
-        0,
+        crate::pipeline::Watchers::NONE,
         &StackExtras {
             args,
             env,
@@ -178,7 +178,12 @@ fn bridge_cost(costs: &[ProcessCost]) -> (f64, u64) {
 /// The Markdown section.
 pub fn report(bin_dir: &Path, seconds: f64) -> anyhow::Result<String> {
     eprintln!("  the stack without the bridge, {seconds:.0} s");
-    let (plain, _) = whole_stack(bin_dir, seconds, 0, &StackExtras::default())?;
+    let (plain, _) = whole_stack(
+        bin_dir,
+        seconds,
+        crate::pipeline::Watchers::NONE,
+        &StackExtras::default(),
+    )?;
     eprintln!("  with the bridge (shipped rates), {seconds:.0} s");
     let shipped = bridged(bin_dir, seconds, None)?;
     eprintln!("  with the bridge forwarding every pose, {seconds:.0} s");

@@ -2,7 +2,7 @@
 //! at the Create 2's 66.7 Hz while the robot drives, how that grows with tools watching every
 //! topic, and the logger at ten times the normal rate.
 
-use crate::pipeline::spawn_watchers;
+use crate::pipeline::{Watchers, spawn_watchers};
 use anyhow::Context;
 use reckon_ipc_types::{
     Create2Sensors, HeadingSetpoint, Pose, SimTruth, WheelSpeedCommand, registry, setpoint_mode,
@@ -113,12 +113,14 @@ pub struct StackExtras {
 pub fn whole_stack(
     bin_dir: &Path,
     seconds: f64,
-    watchers: usize,
+    watchers: Watchers,
     extras: &StackExtras,
 ) -> anyhow::Result<(Vec<ProcessCost>, f64)> {
     let prefix = format!(
-        "benchstack{}_{watchers}_{}_",
+        "bs{}_{}{}_{}_",
         std::process::id(),
+        watchers.count,
+        if watchers.wake { "w" } else { "" },
         extras.args.len()
     );
     let daemon = Daemon {
@@ -299,7 +301,7 @@ pub fn logger_at(
 /// The Markdown section: the whole stack's cost, its growth with watchers, the logger at 10×.
 pub fn report(bin_dir: &Path, seconds: f64, samples: usize) -> anyhow::Result<String> {
     eprintln!("  the whole stack, {seconds:.0} s");
-    let (costs, _) = whole_stack(bin_dir, seconds, 0, &StackExtras::default())?;
+    let (costs, _) = whole_stack(bin_dir, seconds, Watchers::NONE, &StackExtras::default())?;
     let total: f64 = costs.iter().map(|c| c.cpu_percent).sum();
     let without_sim: f64 = costs
         .iter()
@@ -319,8 +321,14 @@ pub fn report(bin_dir: &Path, seconds: f64, samples: usize) -> anyhow::Result<St
         "| extra subscribers on every topic | loop median | loop p99 | stack CPU (robot's processes) | the watchers' own CPU |".to_string(),
         "|---|---|---|---|---|".to_string(),
     ];
-    for watchers in [0usize, 1, 4, 16] {
-        eprintln!("  with {watchers} watchers");
+    for watchers in [
+        Watchers::NONE,
+        Watchers::polled(1),
+        Watchers::polled(4),
+        Watchers::polled(16),
+        Watchers::woken(16),
+    ] {
+        eprintln!("  with {} watchers", watchers.label());
         let latency = crate::pipeline::reckon_three_hops(bin_dir, samples / 2, watchers)?;
         let (costs, tools_cpu) =
             whole_stack(bin_dir, seconds / 2.0, watchers, &StackExtras::default())?;
@@ -330,8 +338,10 @@ pub fn report(bin_dir: &Path, seconds: f64, samples: usize) -> anyhow::Result<St
             .map(|c| c.cpu_percent)
             .sum();
         growth.push(format!(
-            "| {watchers} | {:.1} µs | {:.1} µs | {robot:.2} % | {tools_cpu:.2} % |",
-            latency.median, latency.p99
+            "| {} | {:.1} µs | {:.1} µs | {robot:.2} % | {tools_cpu:.2} % |",
+            watchers.label(),
+            latency.median,
+            latency.p99
         ));
     }
     eprintln!("  the logger at 1× and 10×");
@@ -355,8 +365,9 @@ driving a square at 150 mm/s, the Create 2 streaming at 66.7 Hz and the compass 
 | process | CPU | RSS |\n|---|---|---|\n{}\n| **total** | **{total:.2} %** | |\n| total without the simulator (what runs on the robot) | **{without_sim:.2} %** | |\n\n\
 Target: under 3 % of one core in total.\n\n\
 ### Cost growth with tools watching\n\n\
-Extra `reckon-bench watch` processes, each subscribed to every sensor, pose and command topic \
-and draining on each wake-up. Loop latency: the three-hop measurement of the section above (sensors published \
+Extra `reckon-bench watch` processes, each subscribed to every sensor, pose and command topic, \
+drained on a 20 ms timer as the tools do by default (no listener), and, for comparison, woken on \
+every sample (`--wake`). Loop latency: the three-hop measurement of the section above (sensors published \
 → wheel command received), {} loops per row; CPU over {:.0} s.\n\n{}\n\n\
 ### Logger at 10× the normal rate\n\n\
 This process publishes sensors, both poses, truth and wheel commands at 66.7 Hz and at 667 Hz into a \

@@ -63,7 +63,7 @@ fn with_viewers(bin_dir: &Path, seconds: f64, viewers: usize) -> anyhow::Result<
         env: Vec::new(),
         tools,
     };
-    let (costs, _) = whole_stack(bin_dir, seconds, 0, &extras)?;
+    let (costs, _) = whole_stack(bin_dir, seconds, crate::pipeline::Watchers::NONE, &extras)?;
     let mut received = Vec::new();
     for report in &reports {
         let text = std::fs::read_to_string(report)
@@ -90,7 +90,12 @@ fn robot_cpu(costs: &[ProcessCost]) -> f64 {
 /// The Markdown section.
 pub fn report(bin_dir: &Path, seconds: f64) -> anyhow::Result<String> {
     eprintln!("  the stack without the live view, {seconds:.0} s");
-    let (plain, _) = whole_stack(bin_dir, seconds, 0, &StackExtras::default())?;
+    let (plain, _) = whole_stack(
+        bin_dir,
+        seconds,
+        crate::pipeline::Watchers::NONE,
+        &StackExtras::default(),
+    )?;
     let base = robot_cpu(&plain);
     let mut rows = vec![
         "| run | reckon-foxglove CPU | its RSS | the other robot processes' CPU | each viewer receives |".to_string(),

@@ -94,9 +94,19 @@ enum Command {
     /// (internal) A relay of the loop comparison.
     #[command(hide = true)]
     Relay(pipeline::RelayArgs),
+    /// The loop with 16 watching tools drained on timers (the default) and woken per sample.
+    Watchers {
+        /// Loops to time per row.
+        #[arg(long, default_value_t = 2000)]
+        samples: usize,
+    },
     /// (internal) A tool that subscribes to every topic and drains it.
     #[command(hide = true)]
-    Watch,
+    Watch {
+        /// Wake on every sample instead of a 20 ms timer.
+        #[arg(long)]
+        wake: bool,
+    },
     /// (internal) Spins one core until killed (the CPU hog of `loop --load cpu`).
     #[command(hide = true)]
     Hog,
@@ -195,7 +205,10 @@ fn main() -> anyhow::Result<()> {
         Command::Bridge { seconds } => println!("{}", bridge::report(&bin_dir(), seconds)?),
         Command::Foxglove { seconds } => println!("{}", foxglove::report(&bin_dir(), seconds)?),
         Command::Relay(args) => pipeline::relay(&args)?,
-        Command::Watch => pipeline::watch()?,
+        Command::Watch { wake } => pipeline::watch(wake)?,
+        Command::Watchers { samples } => {
+            println!("{}", pipeline::watchers_report(&bin_dir(), samples)?)
+        }
         Command::Hog => pipeline::hog(),
         Command::All { write } => {
             eprintln!("[0/3] estimator accuracy and step time");

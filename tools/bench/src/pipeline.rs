@@ -158,13 +158,54 @@ impl Drop for Children {
     }
 }
 
-/// Spawned tools that subscribe to every topic and drain it on each wake-up (like `reckon
-/// echo`, without printing): the "extra subscribers" of the cost-growth figures.
-pub fn spawn_watchers(bin: &Path, prefix: &str, count: usize) -> anyhow::Result<Vec<Child>> {
-    (0..count)
+/// Watching tools of a measurement: how many, and how they learn of samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Watchers {
+    /// How many.
+    pub count: usize,
+    /// Woken per sample (a listener each, as `reckon echo --wake`); else readers drained on a
+    /// 20 ms timer, as the tools by default.
+    pub wake: bool,
+}
+
+impl Watchers {
+    /// None.
+    pub const NONE: Watchers = Watchers {
+        count: 0,
+        wake: false,
+    };
+
+    /// `count` tools as they watch by default (drained on a timer).
+    pub fn polled(count: usize) -> Self {
+        Watchers { count, wake: false }
+    }
+
+    /// `count` tools woken per sample.
+    pub fn woken(count: usize) -> Self {
+        Watchers { count, wake: true }
+    }
+
+    /// For tables.
+    pub fn label(self) -> String {
+        match (self.count, self.wake) {
+            (0, _) => "none".into(),
+            (n, false) => format!("{n} drained every 20 ms (the tools' default)"),
+            (n, true) => format!("{n} woken per sample (`--wake`)"),
+        }
+    }
+}
+
+/// Spawned tools that subscribe to every topic and drain it (like `reckon echo`, without
+/// printing): the "extra subscribers" of the cost-growth figures.
+pub fn spawn_watchers(bin: &Path, prefix: &str, watchers: Watchers) -> anyhow::Result<Vec<Child>> {
+    (0..watchers.count)
         .map(|_| {
-            Command::new(bin)
-                .arg("watch")
+            let mut command = Command::new(bin);
+            command.arg("watch");
+            if watchers.wake {
+                command.arg("--wake");
+            }
+            command
                 .env("RECKON_PREFIX", prefix)
                 .env("RUST_LOG", "warn")
                 .spawn()
@@ -173,43 +214,68 @@ pub fn spawn_watchers(bin: &Path, prefix: &str, count: usize) -> anyhow::Result<
         .collect()
 }
 
-/// The body of `reckon-bench watch`: a subscriber on every topic, a WaitSet on all of them.
-pub fn watch() -> anyhow::Result<()> {
+/// `topic` as a watching tool opens it: waiting (up to 10 s) for the stack to create it.
+fn open_watched<T: reckon_ipc_types::Sample>(
+    node: &IpcNode,
+    topic: &'static reckon_ipc_types::Topic,
+    wake: bool,
+) -> anyhow::Result<reckon_kit::topic::Watcher<T>> {
+    let end = Instant::now() + Duration::from_secs(10);
+    loop {
+        match reckon_kit::topic::Watcher::open_existing(
+            node,
+            topic,
+            SubscriberOptions::LATEST,
+            wake,
+        ) {
+            Ok(watcher) => return Ok(watcher),
+            Err(_) if Instant::now() < end => std::thread::sleep(Duration::from_millis(50)),
+            Err(error) => return Err(error),
+        }
+    }
+}
+
+/// The body of `reckon-bench watch`: every sensor, pose and command topic, drained on a 20 ms
+/// timer (readers, no listener), or with `wake` on every sample (a listener per topic).
+pub fn watch(wake: bool) -> anyhow::Result<()> {
     let prefix = Prefix::new(
         &std::env::var("RECKON_PREFIX").unwrap_or_else(|_| reckon_kit::node::DEFAULT_PREFIX.into()),
     )?;
     let node = IpcNode::new(&prefix, "bench-watcher")?;
-    let sensors = TopicSubscriber::<Create2Sensors>::new(
-        &node,
-        registry::CREATE2_SENSORS,
-        SubscriberOptions::LATEST,
-    )?;
-    let dead_reckoning =
-        TopicSubscriber::<Pose>::new(&node, registry::DEAD_RECKONING, SubscriberOptions::LATEST)?;
-    let fused =
-        TopicSubscriber::<Pose>::new(&node, registry::FUSED_POSE, SubscriberOptions::LATEST)?;
-    let wheels = TopicSubscriber::<WheelSpeedCommand>::new(
-        &node,
-        registry::WHEEL_SPEEDS,
-        SubscriberOptions::LATEST,
-    )?;
-    let compass = TopicSubscriber::<reckon_ipc_types::Compass>::new(
-        &node,
-        registry::COMPASS_HEADING,
-        SubscriberOptions::LATEST,
-    )?;
+    let sensors = open_watched::<Create2Sensors>(&node, registry::CREATE2_SENSORS, wake)?;
+    let dead_reckoning = open_watched::<Pose>(&node, registry::DEAD_RECKONING, wake)?;
+    let fused = open_watched::<Pose>(&node, registry::FUSED_POSE, wake)?;
+    let wheels = open_watched::<WheelSpeedCommand>(&node, registry::WHEEL_SPEEDS, wake)?;
+    let compass =
+        open_watched::<reckon_ipc_types::Compass>(&node, registry::COMPASS_HEADING, wake)?;
     let waitset = reckon_kit::node::waitset()?;
-    let guards = [
-        waitset.attach_notification(sensors.listener()),
-        waitset.attach_notification(dead_reckoning.listener()),
-        waitset.attach_notification(fused.listener()),
-        waitset.attach_notification(wheels.listener()),
-        waitset.attach_notification(compass.listener()),
-    ];
-    let guards: Vec<_> = guards
-        .into_iter()
-        .collect::<Result<_, _>>()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut guards = Vec::new();
+    for listener in [
+        sensors.listener(),
+        dead_reckoning.listener(),
+        fused.listener(),
+        wheels.listener(),
+        compass.listener(),
+    ]
+    .into_iter()
+    .flatten()
+    {
+        guards.push(
+            waitset
+                .attach_notification(listener)
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?,
+        );
+    }
+    // Readers (no listeners): drained on a timer.
+    let _timer = if wake {
+        None
+    } else {
+        Some(
+            waitset
+                .attach_interval(reckon_kit::topic::WATCH_PERIOD)
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?,
+        )
+    };
     let result = waitset.wait_and_process(|_| {
         let _ = sensors.drain(|s| {
             std::hint::black_box(s);
@@ -246,10 +312,16 @@ impl LoopRun {
     fn start(
         bin_dir: &Path,
         tag: &str,
-        watchers: usize,
+        watchers: Watchers,
         port: Option<&Path>,
     ) -> anyhow::Result<Self> {
-        let prefix = format!("bench{tag}{}_{watchers}_", std::process::id());
+        // Short: iceoryx2 puts the prefix into socket paths under the run dir.
+        let prefix = format!(
+            "b{tag}{}_{}{}_",
+            std::process::id(),
+            watchers.count,
+            if watchers.wake { "w" } else { "" }
+        );
         let run_dir = Prefix::new(&prefix)?.ensure_runtime_dir()?;
         let mut run = Self {
             prefix,
@@ -329,7 +401,7 @@ fn hold_setpoint(setpoints: &mut TopicPublisher<HeadingSetpoint>) -> anyhow::Res
 pub fn reckon_serial_loop(
     bin_dir: &Path,
     samples: usize,
-    watchers: usize,
+    watchers: Watchers,
 ) -> anyhow::Result<(Summary, f64)> {
     let (pair, slave_path) = crate::serial::robot_pty()?;
     let run = LoopRun::start(bin_dir, "loop", watchers, Some(&slave_path))?;
@@ -408,7 +480,7 @@ pub fn reckon_serial_loop(
 pub fn reckon_three_hops(
     bin_dir: &Path,
     samples: usize,
-    watchers: usize,
+    watchers: Watchers,
 ) -> anyhow::Result<Summary> {
     let run = LoopRun::start(bin_dir, "hops", watchers, None)?;
     let _driver = ThisThreadRealtime::raise(40)?;
@@ -772,9 +844,9 @@ fn ratio(a: f64, b: f64) -> String {
 /// The Markdown section of the loop-latency comparison.
 pub fn loop_report(bin_dir: &Path, samples: usize) -> anyhow::Result<String> {
     eprintln!("  reckon: serial to serial through the driver, estimator and controller");
-    let (serial_loop, services_cpu) = reckon_serial_loop(bin_dir, samples, 0)?;
+    let (serial_loop, services_cpu) = reckon_serial_loop(bin_dir, samples, Watchers::NONE)?;
     eprintln!("  reckon: three hops without the serial ends");
-    let reckon = reckon_three_hops(bin_dir, samples, 0)?;
+    let reckon = reckon_three_hops(bin_dir, samples, Watchers::NONE)?;
     eprintln!("  Unix domain sockets");
     let uds = three_hops(Transport::Uds, samples)?;
     eprintln!("  Zenoh");
@@ -828,7 +900,7 @@ pub fn loaded_report(bin_dir: &Path, samples: usize) -> anyhow::Result<String> {
         REALTIME.store(rt, std::sync::atomic::Ordering::Relaxed);
         let _hogs = if hog { Some(start_hogs()?) } else { None };
         eprintln!("  {condition}: reckon three hops");
-        let reckon = reckon_three_hops(bin_dir, samples, 0)?;
+        let reckon = reckon_three_hops(bin_dir, samples, Watchers::NONE)?;
         let mut results = vec![("reckon, three hops (real estimator and controller)", reckon)];
         for (name, transport) in [
             ("(a) Unix domain datagram sockets", Transport::Uds),
@@ -853,6 +925,40 @@ The hog is one busy process per core at normal priority. A missed period is a lo
 came after the next sensor frame was due (15 ms), or never. At SCHED_FIFO the services run at the \
 shipped priorities (driver 40, estimator 39, controller 38; this process plays the driver's ends \
 at 40) and the comparison relays at the same priorities by hop.",
+        rows.join("\n")
+    ))
+}
+
+/// `reckon-bench watchers`: the three-hop loop with no watching tool, with 16 drained on their
+/// timers (the tools' default) and with 16 woken per sample (`--wake`), in one invocation.
+pub fn watchers_report(bin_dir: &Path, samples: usize) -> anyhow::Result<String> {
+    let mut rows = vec![
+        "| watching tools | loop p50 | p99 | p99.9 | p50 vs none |".to_string(),
+        "|---|---|---|---|---|".to_string(),
+    ];
+    let mut none_median = f64::NAN;
+    for watchers in [Watchers::NONE, Watchers::polled(16), Watchers::woken(16)] {
+        eprintln!("  watchers: {}", watchers.label());
+        let summary = reckon_three_hops(bin_dir, samples, watchers)?;
+        if watchers.count == 0 {
+            none_median = summary.median;
+        }
+        rows.push(format!(
+            "| {} | {:.1} µs | {:.1} µs | {:.1} µs | {:.2}× |",
+            watchers.label(),
+            summary.median,
+            summary.p99,
+            summary.p999,
+            summary.median / none_median
+        ));
+    }
+    Ok(format!(
+        "The three-hop loop (sensors published → wheel command received, the real estimator and \
+controller at their shipped FIFO priorities), {samples} loops per row, with `reckon-bench watch` \
+processes each on every sensor, pose and command topic. By default a watching tool (`reckon \
+echo`, `hz`, `top`, the logger, the live view, the bridge's downsampled topics) registers no \
+listener and drains on its own timer, so the publishers wake only the services that act on a \
+sample; `--wake` is the old way, a listener per topic per tool.\n\n{}",
         rows.join("\n")
     ))
 }

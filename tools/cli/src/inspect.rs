@@ -6,8 +6,8 @@ use iceoryx2::service::port_factory::PortFactory;
 use reckon_ipc_types::registry::{self, TopicVisitor};
 use reckon_ipc_types::{Sample, TOPICS, Topic};
 use reckon_kit::cli::f64_in;
-use reckon_kit::topic::{Access, SubscriberOptions, pubsub_service};
-use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber};
+use reckon_kit::topic::{Access, SubscriberOptions, Watcher, pubsub_service};
+use reckon_kit::{IpcNode, Prefix, TopicPublisher};
 use std::io::Write;
 use std::time::{Duration, Instant};
 
@@ -125,6 +125,10 @@ pub struct EchoArgs {
     /// Also print the samples the publisher still holds (its history).
     #[arg(long)]
     history: bool,
+    /// Wake on every sample (a listener the publisher notifies) instead of draining every
+    /// 20 ms: lower latency, at a cost to the control loop per watching tool.
+    #[arg(long)]
+    wake: bool,
     /// On robots over the network (through their bridges): every robot seen, or ROBOT.
     /// Put it after the topic, or write --remote=ROBOT.
     #[arg(long, value_name = "ROBOT", num_args = 0..=1, default_missing_value = "*")]
@@ -154,7 +158,7 @@ impl TopicVisitor for Echo<'_> {
         // started together with the stack should not fail for being a few ms early.
         let appear_by = Instant::now() + timeout;
         let subscriber = loop {
-            match TopicSubscriber::<T>::open_existing(self.node, topic, options) {
+            match Watcher::<T>::open_existing(self.node, topic, options, self.args.wake) {
                 Ok(subscriber) => break subscriber,
                 Err(_) if Instant::now() < appear_by => {
                     std::thread::sleep(Duration::from_millis(20))
@@ -169,9 +173,25 @@ impl TopicVisitor for Echo<'_> {
             }
         };
         let waitset = reckon_kit::node::waitset()?;
-        let guard = waitset
-            .attach_deadline(subscriber.listener(), timeout)
-            .map_err(|error| anyhow!("attaching listener: {error:?}"))?;
+        // Woken: the listener with the timeout as its deadline; polled: a timer, the timeout
+        // counted here from the last sample.
+        let woken = match subscriber.listener() {
+            Some(listener) => Some(
+                waitset
+                    .attach_deadline(listener, timeout)
+                    .map_err(|error| anyhow!("attaching the listener: {error:?}"))?,
+            ),
+            None => None,
+        };
+        let timer = match woken {
+            Some(_) => None,
+            None => Some(
+                waitset
+                    .attach_interval(reckon_kit::topic::WATCH_PERIOD)
+                    .map_err(|error| anyhow!("attaching a timer: {error:?}"))?,
+            ),
+        };
+        let mut last_sample = Instant::now();
         let mut printed = 0u64;
         let mut out = std::io::stdout().lock();
         let mut failure: Option<anyhow::Error> = None;
@@ -199,7 +219,14 @@ impl TopicVisitor for Echo<'_> {
         })?;
         while printed < limit && failure.is_none() {
             let result = waitset.wait_and_process_once(|id| {
-                if id.has_missed_deadline(&guard) {
+                let silent = match (&woken, &timer) {
+                    (Some(guard), _) => id.has_missed_deadline(guard),
+                    (None, Some(guard)) => {
+                        id.has_event_from(guard) && last_sample.elapsed() > timeout
+                    }
+                    (None, None) => false,
+                };
+                if silent {
                     failure = Some(if subscriber.publisher_count() == 0 {
                         anyhow!(
                             "no publisher on {} (waited {:.1} s)",
@@ -215,7 +242,7 @@ impl TopicVisitor for Echo<'_> {
                     });
                     return CallbackProgression::Stop;
                 }
-                if let Err(error) = subscriber.drain(|sample| {
+                match subscriber.drain(|sample| {
                     if printed < limit && failure.is_none() {
                         if let Err(error) = print(sample, &mut out) {
                             failure = Some(error);
@@ -223,7 +250,9 @@ impl TopicVisitor for Echo<'_> {
                         printed += 1;
                     }
                 }) {
-                    failure = Some(error);
+                    Ok(0) => {}
+                    Ok(_) => last_sample = Instant::now(),
+                    Err(error) => failure = Some(error),
                 }
                 CallbackProgression::Continue
             });
@@ -394,6 +423,10 @@ pub struct HzArgs {
     /// One JSON object instead of the text.
     #[arg(long)]
     json: bool,
+    /// Wake on every sample instead of draining every 20 ms (the periods come from the
+    /// publishers' stamps either way).
+    #[arg(long)]
+    wake: bool,
     /// On robots over the network (through their bridges): every robot seen, or ROBOT.
     /// Put it after the topic, or write --remote=ROBOT.
     #[arg(long, value_name = "ROBOT", num_args = 0..=1, default_missing_value = "*")]
@@ -411,13 +444,14 @@ impl TopicVisitor for Hz<'_> {
     type Output = anyhow::Result<()>;
     fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
         let window = Duration::from_secs_f64(self.args.window_s.clamp(0.1, 3600.0));
-        let subscriber = TopicSubscriber::<T>::open_existing(
+        let subscriber = Watcher::<T>::open_existing(
             self.node,
             topic,
             SubscriberOptions {
                 buffer_size: reckon_kit::topic::max_buffer_size(topic),
                 history: 0,
             },
+            self.args.wake,
         )
         .map_err(|_| {
             anyhow!(
@@ -426,10 +460,25 @@ impl TopicVisitor for Hz<'_> {
                 self.node.prefix.as_str()
             )
         })?;
+        // Periods come from the publishers' stamps, so a reader drained on a timer measures
+        // them as well as one woken per sample.
         let waitset = reckon_kit::node::waitset()?;
-        let _guard = waitset
-            .attach_notification(subscriber.listener())
-            .map_err(|e| anyhow!("{e:?}"))?;
+        let _woken = match subscriber.listener() {
+            Some(listener) => Some(
+                waitset
+                    .attach_notification(listener)
+                    .map_err(|e| anyhow!("{e:?}"))?,
+            ),
+            None => None,
+        };
+        let _timer = match subscriber.listener() {
+            Some(_) => None,
+            None => Some(
+                waitset
+                    .attach_interval(reckon_kit::topic::WATCH_PERIOD)
+                    .map_err(|e| anyhow!("{e:?}"))?,
+            ),
+        };
         let mut stamps: Vec<u64> = Vec::new();
         let mut last_sequence: Option<u64> = None;
         let mut gaps = 0u64;
