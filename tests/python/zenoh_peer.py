@@ -22,8 +22,9 @@ def main():
     parser.add_argument("--cert")
     parser.add_argument("--key")
     parser.add_argument("--put", action="append", default=[])
-    parser.add_argument("--payload", default="")
-    parser.add_argument("--payload-size", type=int, help="zeros of this size instead of --payload")
+    parser.add_argument("--payload", action="append", default=[], help="hex; repeat for several")
+    parser.add_argument("--payload-size", type=int, action="append", default=[],
+                        help="zeros of this size (repeat for several)")
     parser.add_argument("--attachment", default="")
     parser.add_argument("--fake-robot", default="intruder")
     parser.add_argument("--seconds", type=float, default=3.0)
@@ -57,13 +58,14 @@ def main():
         "reckon/*/@alive", lambda s: tokens.append(str(s.key_expr)), history=True
     )
     fake_token = session.liveliness().declare_token(f"reckon/{args.fake_robot}/@alive")
-    payload = bytes(args.payload_size) if args.payload_size else bytes.fromhex(args.payload)
+    payloads = [bytes.fromhex(p) for p in args.payload] + [bytes(n) for n in args.payload_size]
     attachment = bytes.fromhex(args.attachment)
     end = time.time() + args.seconds
     info = 0
     while time.time() < end:
         for key in args.put:
-            session.put(key, payload, attachment=attachment)
+            for payload in payloads:
+                session.put(key, payload, attachment=attachment)
         session.put(f"reckon/{args.fake_robot}/odometry/fused", bytes(96), attachment=attachment)
         for reply in session.get("reckon/*/@info", timeout=0.5):
             if reply.ok is not None:

@@ -163,18 +163,49 @@ fn moved(a: (f64, f64, f64), b: (f64, f64, f64)) -> (f64, f64) {
     (distance, turn)
 }
 
-/// A spin at full speed: what an attacker would send, in this build's layout.
-fn spin_bytes() -> (String, String) {
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A setpoint in this build's layout, as hex.
+fn setpoint_hex(mode: u8, yaw_rad: f64, speed_mm_s: f64) -> String {
     let setpoint = HeadingSetpoint {
-        mode: setpoint_mode::SPIN,
-        speed_mm_s: 300.0,
+        mode,
+        yaw_rad,
+        speed_mm_s,
         ..HeadingSetpoint::default()
     };
-    let hex = |bytes: &[u8]| bytes.iter().map(|b| format!("{b:02x}")).collect::<String>();
+    hex(reckon_ipc_types::layout::as_bytes(&setpoint).expect("no padding"))
+}
+
+/// A spin at full speed: what an attacker would send, in this build's layout, and the
+/// layout fingerprint (no credential: every message of the robot carries it).
+fn spin_bytes() -> (String, String) {
     (
-        hex(reckon_ipc_types::layout::as_bytes(&setpoint).expect("no padding")),
+        setpoint_hex(setpoint_mode::SPIN, 0.0, 300.0),
         hex(&reckon_ipc_types::layout_fingerprint().to_le_bytes()),
     )
+}
+
+/// The restarts of every service of robot `member`'s daemon.
+fn restarts(harness: &Harness, member: &str) -> u64 {
+    let mut command = harness.command("reckon");
+    command
+        .env("RECKON_PREFIX", format!("{}{member}_", harness.prefix))
+        .args(["status", "--json"]);
+    let output = harness.run(command);
+    let status: Value = serde_json::from_slice(&output.stdout).unwrap_or_else(|_| {
+        panic!(
+            "reckon status of {member}: {}",
+            String::from_utf8_lossy(&output.stderr)
+        )
+    });
+    status["services"]
+        .as_array()
+        .expect("services")
+        .iter()
+        .map(|s| s["restarts"].as_u64().unwrap_or(0))
+        .sum()
 }
 
 /// Runs the bare Zenoh peer in `member`'s namespace; its JSON report.
@@ -516,33 +547,77 @@ fn only_the_fleet_gets_a_session_and_only_operators_command() {
         "the observer's setpoints are refused and counted: {eye}"
     );
 
-    // An operator's messages beyond the size limit never reach the bridge (Zenoh drops them
-    // at 8 KiB); a wrong size under it is refused as malformed.
+    // The operator's own hostile payloads: NaN, ±inf, out of range, an unknown mode, wrong
+    // sizes, 256 KiB and 1 MiB. The big ones never reach the bridge (Zenoh drops them at
+    // 8 KiB); every other one is refused and counted by reason; nothing restarts.
     let op_before = info(&harness, &network, &fleet, "r1")["in"][0]["senders"]["op"].clone();
     assert!(op_before.is_null(), "{op_before}");
-    for size in ["262144", "100"] {
-        let mut args = vec!["--connect".to_string(), endpoint("r1")];
-        args.extend(member("op"));
-        args.extend([
-            "--put".into(),
-            "reckon/r1/control/setpoint/op".into(),
-            "--payload-size".into(),
-            size.into(),
-            "--attachment".into(),
-            attachment.clone(),
-            "--seconds".into(),
-            "1".into(),
-        ]);
-        bare_peer(&network, "op", &args);
+    let mut args = vec!["--connect".to_string(), endpoint("r1")];
+    args.extend(member("op"));
+    args.extend(["--put".into(), "reckon/r1/control/setpoint/op".into()]);
+    for payload in [
+        setpoint_hex(setpoint_mode::HOLD_HEADING, f64::NAN, 100.0),
+        setpoint_hex(setpoint_mode::HOLD_HEADING, f64::NEG_INFINITY, 100.0),
+        setpoint_hex(setpoint_mode::SPIN, 0.0, f64::INFINITY),
+        setpoint_hex(setpoint_mode::SPIN, 0.0, 900.0),
+        setpoint_hex(setpoint_mode::HOLD_HEADING, 1e6, 100.0),
+        setpoint_hex(7, 0.0, 100.0),
+    ] {
+        args.extend(["--payload".into(), payload]);
     }
+    for size in ["100", "262144", "1048576"] {
+        args.extend(["--payload-size".into(), size.into()]);
+    }
+    args.extend([
+        "--attachment".into(),
+        attachment.clone(),
+        "--seconds".into(),
+        "1".into(),
+    ]);
+    let restarts_before = restarts(&harness, "r1");
+    let r1_before = truth(&harness, "r1");
+    bare_peer(&network, "op", &args);
     let op = info(&harness, &network, &fleet, "r1")["in"][0]["senders"]["op"].clone();
+    for reason in [
+        "non-finite-yaw",
+        "non-finite-speed",
+        "speed-out-of-range",
+        "yaw-out-of-range",
+        "unknown-mode",
+        "malformed",
+    ] {
+        assert!(
+            op["refused"][reason].as_u64() > Some(0),
+            "{reason} not refused and counted: {op}"
+        );
+    }
+    let refused: u64 = op["refused"]
+        .as_object()
+        .unwrap()
+        .values()
+        .filter_map(Value::as_u64)
+        .sum();
     assert!(
-        op["received"].as_u64() > Some(0)
-            && op["received"] == op["refused"]["malformed"]
-            && op["published"] == 0,
-        "only the small wrong-size messages arrive, refused as malformed: {op}"
+        op["published"] == 0 && op["received"].as_u64() == Some(refused),
+        "every hostile payload refused, none published: {op}"
     );
-    eprintln!("an operator's 256 KiB and 100-byte puts: {op}");
+    // Six setpoints and the 100-byte one per round arrive; the big ones never do.
+    assert_eq!(
+        op["refused"]["malformed"].as_u64().unwrap() * 6,
+        refused - op["refused"]["malformed"].as_u64().unwrap(),
+        "a payload above 8 KiB reached the bridge: {op}"
+    );
+    assert_eq!(
+        restarts(&harness, "r1"),
+        restarts_before,
+        "a process restarted"
+    );
+    let (distance_m, turn_rad) = moved(r1_before, truth(&harness, "r1"));
+    assert!(
+        distance_m < 0.01 && turn_rad < 0.02,
+        "r1 moved {distance_m:.3} m"
+    );
+    eprintln!("the operator's hostile payloads: {op}");
 
     // The operator turns r2; r1 stays.
     let r1_before = truth(&harness, "r1");

@@ -44,13 +44,55 @@ fn age_us<T: Sample>(
     Some(now_ns.saturating_sub(sample.header().published_ns) as f64 / 1e3)
 }
 
-fn station(port: u16) -> anyhow::Result<Station> {
+/// How the robot and the station talk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Link {
+    /// Plain TCP (`insecure`, loopback).
+    Plain,
+    /// Mutual TLS with a fleet's certificates and its access rules (the default).
+    Tls,
+}
+
+/// A throw-away fleet for the TLS runs: robot `bench1` and station `bench`.
+struct BenchFleet(std::path::PathBuf);
+
+impl BenchFleet {
+    fn new() -> anyhow::Result<Self> {
+        use reckon_bridge::fleet::{self, Role};
+        let dir = std::env::temp_dir().join(format!("reckon-bench-fleet-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        fleet::init(&dir, "bench")?;
+        fleet::issue(&dir, "bench1", Role::Robot, 1)?;
+        fleet::issue(&dir, "bench", Role::Operator, 1)?;
+        Ok(Self(dir))
+    }
+}
+
+impl Drop for BenchFleet {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn station(port: u16, link: Link, fleet: &BenchFleet) -> anyhow::Result<Station> {
+    use reckon_bridge::session::Security;
+    let (protocol, security) = match link {
+        Link::Plain => ("tcp", Security::Insecure),
+        Link::Tls => (
+            "tls",
+            Security::Fleet(reckon_bridge::fleet::identity(
+                &fleet.0,
+                Some("bench"),
+                &[reckon_bridge::fleet::Role::Operator],
+            )?),
+        ),
+    };
     let session = reckon_bridge::session::open(&SessionOptions {
         connect: Vec::new(),
-        listen: vec![format!("tcp/127.0.0.1:{port}")],
+        listen: vec![format!("{protocol}/127.0.0.1:{port}")],
         multicast: false,
         zenoh_config: None,
-        security: reckon_bridge::session::Security::Insecure,
+        security,
     })?;
     let received: Arc<Mutex<Received>> = Arc::default();
     let sink = Arc::clone(&received);
@@ -115,9 +157,15 @@ struct Run {
 
 /// The stack with its bridge (`config`: a configuration file, or the embedded one) sending to
 /// a station on loopback, for `seconds`.
-fn bridged(bin_dir: &Path, seconds: f64, config: Option<&Path>) -> anyhow::Result<Run> {
+fn bridged(
+    bin_dir: &Path,
+    seconds: f64,
+    config: Option<&Path>,
+    link: Link,
+    fleet: &BenchFleet,
+) -> anyhow::Result<Run> {
     let port = free_port()?;
-    let station = station(port)?;
+    let station = station(port, link, fleet)?;
     let mut args: Vec<String> = config.iter().map(|c| c.display().to_string()).collect();
     args.extend([
         "--enable".into(),
@@ -125,15 +173,22 @@ fn bridged(bin_dir: &Path, seconds: f64, config: Option<&Path>) -> anyhow::Resul
         "--robot-id".into(),
         "bench1".into(),
     ]);
-    let env = vec![
+    let protocol = if link == Link::Tls { "tls" } else { "tcp" };
+    let mut env = vec![
         (
             "RECKON_ZENOH_CONNECT".into(),
-            format!("tcp/127.0.0.1:{port}"),
+            format!("{protocol}/127.0.0.1:{port}"),
         ),
-        ("RECKON_ZENOH_LISTEN".into(), "tcp/127.0.0.1:0".into()),
+        (
+            "RECKON_ZENOH_LISTEN".into(),
+            format!("{protocol}/127.0.0.1:0"),
+        ),
         ("RECKON_ZENOH_NO_MULTICAST".into(), "true".into()),
-        ("RECKON_ZENOH_INSECURE".into(), "true".into()),
     ];
+    match link {
+        Link::Plain => env.push(("RECKON_ZENOH_INSECURE".into(), "true".into())),
+        Link::Tls => env.push(("RECKON_FLEET".into(), fleet.0.display().to_string())),
+    }
     let (costs, _) = whole_stack(
         bin_dir,
         seconds,
@@ -184,9 +239,14 @@ pub fn report(bin_dir: &Path, seconds: f64) -> anyhow::Result<String> {
         crate::pipeline::Watchers::NONE,
         &StackExtras::default(),
     )?;
-    eprintln!("  with the bridge (shipped rates), {seconds:.0} s");
-    let shipped = bridged(bin_dir, seconds, None)?;
-    eprintln!("  with the bridge forwarding every pose, {seconds:.0} s");
+    let fleet = BenchFleet::new()?;
+    eprintln!("  with the bridge (shipped rates), plain TCP, {seconds:.0} s");
+    let shipped = bridged(bin_dir, seconds, None, Link::Plain, &fleet)?;
+    eprintln!("  with the bridge (shipped rates), mutual TLS, {seconds:.0} s");
+    let shipped_tls = bridged(bin_dir, seconds, None, Link::Tls, &fleet)?;
+    eprintln!(
+        "  with the bridge forwarding every pose, plain TCP and mutual TLS, {seconds:.0} s each"
+    );
     let every_pose =
         std::env::temp_dir().join(format!("reckon-bench-bridge-{}.toml", std::process::id()));
     let text = include_str!("../../../config/sim.toml").replace(
@@ -194,9 +254,10 @@ pub fn report(bin_dir: &Path, seconds: f64) -> anyhow::Result<String> {
         "{ topic = \"odometry/fused\", max_rate_hz = 0 }",
     );
     std::fs::write(&every_pose, text)?;
-    let every = bridged(bin_dir, seconds, Some(&every_pose));
+    let every = bridged(bin_dir, seconds, Some(&every_pose), Link::Plain, &fleet);
+    let every_tls = bridged(bin_dir, seconds, Some(&every_pose), Link::Tls, &fleet);
     let _ = std::fs::remove_file(&every_pose);
-    let every = every?;
+    let (every, every_tls) = (every?, every_tls?);
     let base = robot_cpu(&plain);
     let mut rows = vec![
         "| run | robot's processes CPU | of which the bridge | bridge RSS | at the station | pose: publish → station, median / p99 | daemon status: median / p99 |".to_string(),
@@ -205,10 +266,18 @@ pub fn report(bin_dir: &Path, seconds: f64) -> anyhow::Result<String> {
     ];
     for (name, run) in [
         (
-            "bridge, shipped rates (pose downsampled to 10 Hz)",
+            "bridge, shipped rates (pose downsampled to 10 Hz), plain TCP",
             &shipped,
         ),
-        ("bridge, every pose (66.7 Hz)", &every),
+        (
+            "bridge, shipped rates, **mutual TLS** and access rules",
+            &shipped_tls,
+        ),
+        ("bridge, every pose (66.7 Hz), plain TCP", &every),
+        (
+            "bridge, every pose, **mutual TLS** and access rules",
+            &every_tls,
+        ),
     ] {
         let (cpu, rss) = bridge_cost(&run.costs);
         rows.push(format!(
@@ -227,16 +296,17 @@ pub fn report(bin_dir: &Path, seconds: f64) -> anyhow::Result<String> {
         "The whole simulator stack driving a square (as in the cost section) for {seconds:.0} s each: without \
 the bridge, with it at the shipped rates (`config/sim.toml` `[bridge]`: the fused pose at 10 Hz, dead \
 reckoning, sensors and compass at 2 Hz, the daemon's status and events as they come), and with every fused \
-pose forwarded. The ground station is this process: a Zenoh peer listening on loopback, subscribed to \
-`reckon/*/**`; the bridge connects to it. Latency: a sample's `published_ns` (when the robot's publisher \
+pose forwarded; each over plain TCP (`insecure`) and over mutual TLS with a fleet's certificates and the \
+access rules generated from it (the default). The ground station is this process: a Zenoh peer listening \
+on loopback, subscribed to `reckon/*/**`; the bridge connects to it. Latency: a sample's `published_ns` (when the robot's publisher \
 sent it into shared memory) to its arrival in the station's callback, on the same CLOCK_MONOTONIC \
-({} / {} poses, {} / {} statuses). A downsampled pose waits for the bridge's 10 Hz timer, so its latency \
+({} / {} / {} / {} poses). A downsampled pose waits for the bridge's 10 Hz timer, so its latency \
 includes up to one pose period (15 ms) of age; forwarded sample by sample, it is the bridge's wake-up plus \
 Zenoh. Robot CPU: every process under the daemon but the simulator, % of one core.\n\n{}\n",
         shipped.pose.count,
+        shipped_tls.pose.count,
         every.pose.count,
-        shipped.status.count,
-        every.status.count,
+        every_tls.pose.count,
         rows.join("\n")
     ))
 }
