@@ -6,6 +6,20 @@ cd "$(dirname "$0")/.."
 
 step() { printf '\n==> %s\n' "$*"; }
 
+step "system tools of the fleet tests (ip, nft)"
+# The fleet tests make network namespaces (iproute2) and lose packets with nftables; as root
+# on Debian they are installed here, elsewhere those tests say they are skipped.
+missing=()
+command -v ip >/dev/null 2>&1 || missing+=(iproute2)
+command -v nft >/dev/null 2>&1 || missing+=(nftables)
+if [ "${#missing[@]}" -gt 0 ]; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
+    else
+        echo "not installed: ${missing[*]} (the network-namespace tests will be skipped)" >&2
+    fi
+fi
+
 step "python test clients (.venv)"
 if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv

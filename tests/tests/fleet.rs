@@ -55,7 +55,7 @@ fn ip(args: &[&str]) -> Result<(), String> {
     }
 }
 
-/// Six namespaces (a hub with a bridge, one per member), removed on drop.
+/// A namespace per member and a hub with a bridge joining them, removed on drop.
 struct Network {
     hub: String,
     names: Vec<String>,
@@ -63,7 +63,9 @@ struct Network {
 
 impl Network {
     fn new() -> Result<Self, String> {
-        let tag = format!("rkf{:x}", std::process::id());
+        static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let number = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let tag = format!("rkf{:x}{number}", std::process::id());
         let mut network = Network {
             hub: format!("{tag}hub"),
             names: Vec::new(),
@@ -664,4 +666,251 @@ fn only_the_fleet_gets_a_session_and_only_operators_command() {
         "r2 turned {:.1}° on the operator's setpoints; the observer's refused: {eye}",
         moved(r2_before, r2_after).1.to_degrees()
     );
+}
+
+/// The simulator's wheel speeds on robot `member` [mm/s].
+fn wheel_speeds(harness: &Harness, member: &str) -> (f64, f64) {
+    let mut command = harness.command("reckon");
+    command
+        .env("RECKON_PREFIX", format!("{}{member}_", harness.prefix))
+        .args(["echo", "sim/truth", "-n", "1", "--json", "--timeout-s", "5"]);
+    let output = harness.run(command);
+    let value: Value = serde_json::from_slice(&output.stdout).unwrap_or(Value::Null);
+    (
+        value["left_speed_mm_s"].as_f64().unwrap_or(f64::NAN),
+        value["right_speed_mm_s"].as_f64().unwrap_or(f64::NAN),
+    )
+}
+
+fn nft(network: &Network, member: &str, rule: &[&str]) {
+    let output = Command::new("ip")
+        .args(["netns", "exec", network.namespace(member), "nft"])
+        .args(rule)
+        .output()
+        .expect("nft");
+    assert!(
+        output.status.success(),
+        "nft {rule:?}: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
+#[test]
+fn a_lossy_then_partitioned_station_link_never_disturbs_the_robot_and_setpoints_expire() {
+    let harness = Harness::new("fleet_partition", Duration::from_secs(240));
+    if Command::new("nft").arg("--version").output().is_err() {
+        eprintln!("SKIPPED: nft (nftables) is not installed");
+        return;
+    }
+    let network = match Network::new() {
+        Ok(network) => network,
+        Err(error) => {
+            eprintln!("SKIPPED: cannot make network namespaces here ({error})");
+            return;
+        }
+    };
+    let fleet = harness.dir.join("fleet");
+    let fleet_text = fleet.to_string_lossy().to_string();
+    fleet_cli(&harness, &["fleet", "init", &fleet_text]);
+    fleet_cli(
+        &harness,
+        &["fleet", "issue", "robot", "r1", "--fleet", &fleet_text],
+    );
+    fleet_cli(
+        &harness,
+        &[
+            "fleet",
+            "issue",
+            "station",
+            "op",
+            "--role",
+            "operator",
+            "--fleet",
+            &fleet_text,
+        ],
+    );
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/sim.toml");
+    let mut daemon = network.command("r1", &bin("reckond"));
+    daemon
+        .env("RECKON_PREFIX", format!("{}r1_", harness.prefix))
+        .env("RECKON_FLEET", &fleet)
+        .env("RECKON_ZENOH_LISTEN", endpoint("r1"))
+        .env("RUST_LOG", "warn")
+        .env_remove("XDG_RUNTIME_DIR")
+        .env_remove("RECKON_RUN_DIR")
+        .args(["--enable", "bridge", "--robot-id", "r1", config])
+        .current_dir(&harness.dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
+    harness.spawn(daemon);
+
+    let mut swarm = reckon_in(&harness, &network, "op", &fleet);
+    swarm.args([
+        "swarm",
+        "--json",
+        "--refresh-ms",
+        "100",
+        "--connect",
+        &endpoint("r1"),
+    ]);
+    let (_, lines) = harness.spawn_with_stdout(swarm);
+    let mut events: Vec<Value> = Vec::new();
+    let mut snapshot = Value::Null;
+    let mut read_until =
+        |timeout: Duration, events: &mut Vec<Value>, done: &dyn Fn(&Value, &[Value]) -> bool| {
+            let end = Instant::now() + timeout;
+            while Instant::now() < end && !done(&snapshot, events) {
+                if let Some(line) = lines.next_line(Duration::from_millis(200))
+                    && let Ok(value) = serde_json::from_str::<Value>(&line)
+                {
+                    if value.get("event").is_some() {
+                        events.push(value);
+                    } else {
+                        snapshot = value;
+                    }
+                }
+            }
+            done(&snapshot, events)
+        };
+    let seen = |s: &Value, _: &[Value]| {
+        s["robots"].as_array().is_some_and(|r| {
+            r.iter()
+                .any(|r| r["robot"] == "r1" && r["pose_sequence"].is_u64())
+        })
+    };
+    assert!(
+        read_until(Duration::from_secs(90), &mut events, &seen),
+        "the station does not see r1"
+    );
+
+    // The robot's own loop, watched locally for the whole disturbance.
+    let mut hz = harness.command("reckon");
+    hz.env("RECKON_PREFIX", format!("{}r1_", harness.prefix))
+        .args(["hz", "odometry/fused", "--window-s", "22", "--json"]);
+    let (_, hz_lines) = harness.spawn_with_stdout(hz);
+    // The operator spins r1 at 10 Hz throughout.
+    let mut send = reckon_in(&harness, &network, "op", &fleet);
+    send.args([
+        "pub",
+        "control/setpoint",
+        r#"{"mode":3,"speed_mm_s":150}"#,
+        "--remote",
+        "r1",
+        "--rate",
+        "10",
+        "--count",
+        "600",
+        "--connect",
+        &endpoint("r1"),
+    ])
+    .stdout(Stdio::null())
+    .stderr(Stdio::null());
+    harness.spawn(send);
+    assert!(
+        wait_until(Duration::from_secs(15), || wheel_speeds(&harness, "r1")
+            .0
+            .abs()
+            > 50.0),
+        "the operator's spin does not reach r1"
+    );
+
+    // 30 % loss on the station's side for 5 s: the robot keeps spinning (setpoints still get
+    // through within their validity).
+    let loss_ns = reckon_kit::monotonic_ns();
+    nft(&network, "op", &["add", "table", "inet", "rkloss"]);
+    for hook in ["input", "output"] {
+        nft(
+            &network,
+            "op",
+            &[
+                "add",
+                "chain",
+                "inet",
+                "rkloss",
+                hook,
+                &format!("{{ type filter hook {hook} priority 0; }}"),
+            ],
+        );
+        nft(
+            &network,
+            "op",
+            &[
+                "add", "rule", "inet", "rkloss", hook, "numgen", "random", "mod", "100", "lt",
+                "30", "drop",
+            ],
+        );
+    }
+    std::thread::sleep(Duration::from_secs(5));
+    nft(&network, "op", &["delete", "table", "inet", "rkloss"]);
+    let spinning = wheel_speeds(&harness, "r1");
+    eprintln!("after 5 s of 30 % loss, r1's wheels: {spinning:?} mm/s");
+
+    // A 10 s partition: the station's link goes down.
+    ip(&["-n", network.namespace("op"), "link", "set", "eth0", "down"]).unwrap();
+    let cut = Instant::now();
+    let cut_ns = reckon_kit::monotonic_ns();
+    let stopped = wait_until(Duration::from_secs(5), || {
+        let (left, right) = wheel_speeds(&harness, "r1");
+        left.abs() < 1.0 && right.abs() < 1.0
+    });
+    let stop_s = cut.elapsed().as_secs_f64();
+    assert!(stopped, "r1 kept driving after the station was cut off");
+    eprintln!("partition: r1 stopped {stop_s:.2} s after the cut (command_validity_ms = 1000)");
+    assert!(
+        stop_s < 2.5,
+        "the remote setpoint outlived its validity by far: {stop_s:.2} s"
+    );
+    // Lost by the end of the partition's first seconds: already under the loss (TCP backs off
+    // at 30 % loss, and the station hears nothing for a second), or at the cut.
+    let lost = |s: &Value, events: &[Value]| {
+        let last = events
+            .iter()
+            .rfind(|e| e["robot"] == "r1" && e["at_ns"].as_u64() >= Some(loss_ns));
+        last.is_some_and(|e| e["event"] == "lost")
+            && s["robots"]
+                .as_array()
+                .is_some_and(|r| r.iter().any(|r| r["robot"] == "r1" && r["state"] == "lost"))
+    };
+    assert!(
+        read_until(Duration::from_secs(5), &mut events, &lost),
+        "the station does not show r1 lost: {events:?}"
+    );
+    let lost_at_ns = events
+        .iter()
+        .rfind(|e| e["event"] == "lost")
+        .and_then(|e| e["at_ns"].as_u64())
+        .unwrap_or(0);
+    eprintln!(
+        "the station shows r1 lost {:+.2} s from the cut",
+        (lost_at_ns as f64 - cut_ns as f64) / 1e9
+    );
+    std::thread::sleep(Duration::from_secs(10).saturating_sub(cut.elapsed()));
+    ip(&["-n", network.namespace("op"), "link", "set", "eth0", "up"]).unwrap();
+    let healed_ns = reckon_kit::monotonic_ns();
+    let recovered = |_: &Value, events: &[Value]| {
+        events.iter().any(|e| {
+            e["robot"] == "r1"
+                && e["event"] == "recovered"
+                && e["at_ns"].as_u64() >= Some(healed_ns)
+        })
+    };
+    assert!(
+        read_until(Duration::from_secs(30), &mut events, &recovered),
+        "the station does not show r1 recovered: {events:?}"
+    );
+    let back_s = events
+        .iter()
+        .find(|e| e["event"] == "recovered" && e["at_ns"].as_u64() >= Some(healed_ns))
+        .and_then(|e| e["at_ns"].as_u64())
+        .map_or(f64::NAN, |at| (at - healed_ns) as f64 / 1e9);
+    eprintln!("healed: r1 recovered at the station {back_s:.2} s after the link came back");
+
+    let line = hz_lines
+        .next_line(Duration::from_secs(30))
+        .expect("reckon hz on the robot");
+    let local: Value = serde_json::from_str(&line).expect("hz JSON");
+    eprintln!("r1's own loop through loss and partition: {local}");
+    assert_eq!(local["gaps"], 0, "{local}");
+    let rate = local["rate_hz"].as_f64().unwrap_or(0.0);
+    assert!((60.0..75.0).contains(&rate), "{local}");
 }
