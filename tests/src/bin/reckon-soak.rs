@@ -2,8 +2,14 @@
 //! hanging random services every 1–3 s and injecting link and sensor faults, with the robot
 //! driving a square the whole time; then prints what it survived.
 //!
+//! With `--load cpu`, a CPU hog runs on every core at normal priority the whole time (the
+//! services keep their shipped realtime priorities). Besides faults survived and samples lost it
+//! counts **missed safety deadlines**: the robot still moving more than
+//! [`SAFETY_LIMIT_NS`] after the last wheel command (the serial driver's 250 ms dead-man plus
+//! two Create frames and margin).
+//!
 //! Not part of the default test run. Example (30 minutes):
-//!     cargo build --release --workspace && target/release/reckon-soak --minutes 30
+//!     cargo build --release --workspace && target/release/reckon-soak --minutes 30 --load cpu
 //!
 //! It uses its own iceoryx2 prefix and temp dir, like a test, and removes them at the end.
 //! Run it from a copy of `target/release/` if you keep building while it runs (the daemon
@@ -11,11 +17,11 @@
 
 use clap::Parser;
 use reckon_ipc_types::{
-    DaemonEvent, HeadingSetpoint, SimTruth, constants::wrap_angle, event_kind, registry,
-    setpoint_mode,
+    DaemonEvent, HeadingSetpoint, SimTruth, WheelSpeedCommand, constants::wrap_angle, event_kind,
+    registry, setpoint_mode,
 };
-use reckon_kit::topic::SubscriberOptions;
-use reckon_kit::{TopicPublisher, TopicSubscriber};
+use reckon_kit::TopicPublisher;
+use reckon_kit::topic::{SubscriberOptions, TopicReader};
 use reckon_sim::rng::Rng;
 use reckon_tests::{Harness, scenario, wait_until};
 use std::collections::BTreeMap;
@@ -40,7 +46,17 @@ struct Args {
     /// Also write the figures (markdown) to this file.
     #[arg(long)]
     report: Option<std::path::PathBuf>,
+    /// `cpu`: a CPU hog on every core for the whole run.
+    #[arg(long, value_parser = ["cpu"])]
+    load: Option<String>,
 }
+
+/// The robot must have stopped this long after the last wheel command: the driver's dead-man
+/// (250 ms), two Create frames (30 ms) and margin.
+const SAFETY_LIMIT_NS: u64 = 400_000_000;
+
+/// A speed above this is moving [mm/s].
+const MOVING_MM_S: f64 = 10.0;
 
 const SERVICES: [&str; 6] = [
     "serial-driver",
@@ -116,17 +132,40 @@ fn main() -> anyhow::Result<()> {
         harness.prefix, args.minutes, args.min_gap_ms, args.max_gap_ms
     );
 
+    let hogs = if args.load.is_some() {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        for _ in 0..cores {
+            let mut hog = std::process::Command::new(reckon_tests::bin("reckon-bench"));
+            hog.arg("hog");
+            harness.spawn(hog);
+        }
+        eprintln!("soak: a CPU hog on each of {cores} cores");
+        cores
+    } else {
+        0
+    };
+
+    // Read on this loop's 10 ms pace: readers, no listeners (the soak is a watcher too).
     let node = harness.node("soak");
-    let truth = TopicSubscriber::<SimTruth>::new(
+    let truth = TopicReader::<SimTruth>::new(
         &node,
         registry::SIM_TRUTH,
         SubscriberOptions::everything(registry::SIM_TRUTH),
     )?;
-    let events = TopicSubscriber::<DaemonEvent>::new(
+    let events = TopicReader::<DaemonEvent>::new(
         &node,
         registry::DAEMON_EVENTS,
         SubscriberOptions::everything(registry::DAEMON_EVENTS),
     )?;
+    let wheels = TopicReader::<WheelSpeedCommand>::new(
+        &node,
+        registry::WHEEL_SPEEDS,
+        SubscriberOptions::everything(registry::WHEEL_SPEEDS),
+    )?;
+    let mut last_command_ns = 0u64;
+    let mut missed_deadlines = 0u64;
+    let mut in_missed = false;
+    let mut longest_after_command_ns = 0u64;
     let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT)?;
     let mut rng = Rng::new(args.seed);
 
@@ -169,8 +208,25 @@ fn main() -> anyhow::Result<()> {
             )?;
             next_setpoint = now + Duration::from_millis(100);
         }
+        wheels.drain(|w| {
+            last_command_ns = last_command_ns.max(w.header.published_ns);
+            in_missed = false;
+        })?;
         truth.drain(|t| {
-            let moving = t.left_speed_mm_s.abs().max(t.right_speed_mm_s.abs()) > 10.0;
+            let moving = t.left_speed_mm_s.abs().max(t.right_speed_mm_s.abs()) > MOVING_MM_S;
+            if moving && last_command_ns > 0 {
+                let after_ns = t.header.acquired_ns.saturating_sub(last_command_ns);
+                longest_after_command_ns = longest_after_command_ns.max(after_ns);
+                if after_ns > SAFETY_LIMIT_NS && !in_missed {
+                    in_missed = true;
+                    missed_deadlines += 1;
+                    eprintln!(
+                        "soak: missed safety deadline at {:.1} s: moving {:.0} ms after the last wheel command",
+                        start.elapsed().as_secs_f64(),
+                        after_ns as f64 / 1e6
+                    );
+                }
+            }
             match (moving, stopped_since) {
                 (false, None) => stopped_since = Some(t.header.acquired_ns),
                 (true, Some(since)) => {
@@ -260,8 +316,16 @@ fn main() -> anyhow::Result<()> {
     let total: u64 = injected.values().sum();
     let mut report = String::new();
     report.push_str(&format!(
-        "Soak: {} min, seed {}, a fault every {}–{} ms, robot driving a square at 150 mm/s.\n\n",
-        args.minutes, args.seed, args.min_gap_ms, args.max_gap_ms
+        "Soak: {} min, seed {}, a fault every {}–{} ms, robot driving a square at 150 mm/s, {}.\n\n",
+        args.minutes,
+        args.seed,
+        args.min_gap_ms,
+        args.max_gap_ms,
+        if hogs > 0 {
+            format!("a CPU hog on each of {hogs} cores")
+        } else {
+            "no other load".to_string()
+        }
     ));
     report.push_str("| figure | value |\n|---|---|\n");
     report.push_str(&format!("| faults injected | {total} |\n"));
@@ -286,6 +350,14 @@ fn main() -> anyhow::Result<()> {
     report.push_str(&format!(
         "| longest stop of the robot | {:.2} s |\n",
         longest_stop_ns as f64 / 1e9
+    ));
+    report.push_str(&format!(
+        "| missed safety deadlines (moving > {} ms after the last wheel command) | {missed_deadlines} |\n",
+        SAFETY_LIMIT_NS / 1_000_000
+    ));
+    report.push_str(&format!(
+        "| longest motion after the last wheel command | {:.0} ms |\n",
+        longest_after_command_ns as f64 / 1e6
     ));
     report.push_str(&format!("| panics in any output | {panics} |\n\n"));
     report.push_str("| fault | injected |\n|---|---|\n");
@@ -330,8 +402,8 @@ fn main() -> anyhow::Result<()> {
         std::fs::write(path, &report)?;
     }
     anyhow::ensure!(
-        not_survived.is_empty() && panics == 0 && failed_events == 0,
-        "the stack did not survive every fault"
+        not_survived.is_empty() && panics == 0 && failed_events == 0 && missed_deadlines == 0,
+        "the stack did not survive every fault, or missed a safety deadline"
     );
     Ok(())
 }
