@@ -142,6 +142,41 @@ fn fleet_cli(harness: &Harness, args: &[&str]) {
     assert!(ok, "reckon {args:?}: {stdout}{stderr}");
 }
 
+/// A new fleet in `dir` (its name `name`) with `members` (name, role) issued.
+fn make_fleet(harness: &Harness, dir: &Path, name: &str, members: &[(&str, &str)]) {
+    let dir = dir.to_string_lossy().to_string();
+    fleet_cli(harness, &["fleet", "init", &dir, "--name", name]);
+    for (member, role) in members {
+        let mut args = vec!["fleet", "issue"];
+        match *role {
+            "robot" => args.extend(["robot", member]),
+            role => args.extend(["station", member, "--role", role]),
+        }
+        args.extend(["--fleet", &dir]);
+        fleet_cli(harness, &args);
+    }
+}
+
+/// Robot `robot`'s simulator stack with its bridge in its namespace, listening on its own
+/// address; its daemon's output in `<robot>.log`.
+fn start_robot(harness: &Harness, network: &Network, fleet: &Path, robot: &str) {
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/sim.toml");
+    let log = std::fs::File::create(harness.dir.join(format!("{robot}.log"))).unwrap();
+    let mut daemon = network.command(robot, &bin("reckond"));
+    daemon
+        .env("RECKON_PREFIX", format!("{}{robot}_", harness.prefix))
+        .env("RECKON_FLEET", fleet)
+        .env("RECKON_ZENOH_LISTEN", endpoint(robot))
+        .env("RUST_LOG", "warn")
+        .env_remove("XDG_RUNTIME_DIR")
+        .env_remove("RECKON_RUN_DIR")
+        .args(["--enable", "bridge", "--robot-id", robot, config])
+        .current_dir(&harness.dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(log));
+    harness.spawn(daemon);
+}
+
 /// The simulator's truth of robot `member`: (x, y, yaw).
 fn truth(harness: &Harness, member: &str) -> (f64, f64, f64) {
     let mut command = harness.command("reckon");
@@ -258,68 +293,22 @@ fn only_the_fleet_gets_a_session_and_only_operators_command() {
         }
     };
     let fleet = harness.dir.join("fleet");
-    let fleet_text = fleet.to_string_lossy().to_string();
-    fleet_cli(&harness, &["fleet", "init", &fleet_text, "--name", "test"]);
-    for robot in ["r1", "r2"] {
-        fleet_cli(
-            &harness,
-            &["fleet", "issue", "robot", robot, "--fleet", &fleet_text],
-        );
-    }
-    for (station, role) in [("op", "operator"), ("eye", "observer")] {
-        fleet_cli(
-            &harness,
-            &[
-                "fleet",
-                "issue",
-                "station",
-                station,
-                "--role",
-                role,
-                "--fleet",
-                &fleet_text,
-            ],
-        );
-    }
-    // The intruder's own CA, with a station named like the operator.
-    let foreign = harness.dir.join("foreign");
-    let foreign_text = foreign.to_string_lossy().to_string();
-    fleet_cli(
+    make_fleet(
         &harness,
-        &["fleet", "init", &foreign_text, "--name", "evil"],
-    );
-    fleet_cli(
-        &harness,
+        &fleet,
+        "test",
         &[
-            "fleet",
-            "issue",
-            "station",
-            "op",
-            "--role",
-            "operator",
-            "--fleet",
-            &foreign_text,
+            ("r1", "robot"),
+            ("r2", "robot"),
+            ("op", "operator"),
+            ("eye", "observer"),
         ],
     );
-
-    // The robots: the simulator stack with its bridge, listening on their own address.
-    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/sim.toml");
+    // The intruder's own CA, with a station named like the operator.
+    let foreign = harness.dir.join("foreign");
+    make_fleet(&harness, &foreign, "evil", &[("op", "operator")]);
     for robot in ["r1", "r2"] {
-        let mut daemon = network.command(robot, &bin("reckond"));
-        daemon
-            .env("RECKON_PREFIX", format!("{}{robot}_", harness.prefix))
-            .env("RECKON_FLEET", &fleet)
-            .env("RECKON_ZENOH_LISTEN", endpoint(robot))
-            .env("RUST_LOG", "warn")
-            .env_remove("XDG_RUNTIME_DIR")
-            .env_remove("RECKON_RUN_DIR")
-            .args(["--enable", "bridge", "--robot-id", robot, config])
-            .current_dir(&harness.dir)
-            .stdout(Stdio::null())
-            .stderr(Stdio::from(
-                std::fs::File::create(harness.dir.join(format!("{robot}.log"))).unwrap(),
-            ));
-        harness.spawn(daemon);
+        start_robot(&harness, &network, &fleet, robot);
     }
 
     // The operator's ground station.
@@ -710,39 +699,13 @@ fn a_lossy_then_partitioned_station_link_never_disturbs_the_robot_and_setpoints_
         }
     };
     let fleet = harness.dir.join("fleet");
-    let fleet_text = fleet.to_string_lossy().to_string();
-    fleet_cli(&harness, &["fleet", "init", &fleet_text]);
-    fleet_cli(
+    make_fleet(
         &harness,
-        &["fleet", "issue", "robot", "r1", "--fleet", &fleet_text],
+        &fleet,
+        "test",
+        &[("r1", "robot"), ("op", "operator")],
     );
-    fleet_cli(
-        &harness,
-        &[
-            "fleet",
-            "issue",
-            "station",
-            "op",
-            "--role",
-            "operator",
-            "--fleet",
-            &fleet_text,
-        ],
-    );
-    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/sim.toml");
-    let mut daemon = network.command("r1", &bin("reckond"));
-    daemon
-        .env("RECKON_PREFIX", format!("{}r1_", harness.prefix))
-        .env("RECKON_FLEET", &fleet)
-        .env("RECKON_ZENOH_LISTEN", endpoint("r1"))
-        .env("RUST_LOG", "warn")
-        .env_remove("XDG_RUNTIME_DIR")
-        .env_remove("RECKON_RUN_DIR")
-        .args(["--enable", "bridge", "--robot-id", "r1", config])
-        .current_dir(&harness.dir)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null());
-    harness.spawn(daemon);
+    start_robot(&harness, &network, &fleet, "r1");
 
     let mut swarm = reckon_in(&harness, &network, "op", &fleet);
     swarm.args([

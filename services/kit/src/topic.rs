@@ -269,11 +269,7 @@ impl<T: Sample> Watcher<T> {
         options: SubscriberOptions,
         wake: bool,
     ) -> anyhow::Result<Self> {
-        Ok(if wake {
-            Watcher::Woken(Box::new(TopicSubscriber::new(node, topic, options)?))
-        } else {
-            Watcher::Polled(TopicReader::new(node, topic, options)?)
-        })
+        Self::with_access(node, topic, options, wake, Access::OpenOrCreate)
     }
 
     /// Opens an existing topic, woken per sample only if `wake`.
@@ -283,12 +279,22 @@ impl<T: Sample> Watcher<T> {
         options: SubscriberOptions,
         wake: bool,
     ) -> anyhow::Result<Self> {
+        Self::with_access(node, topic, options, wake, Access::OpenOnly)
+    }
+
+    fn with_access(
+        node: &IpcNode,
+        topic: &'static Topic,
+        options: SubscriberOptions,
+        wake: bool,
+        access: Access,
+    ) -> anyhow::Result<Self> {
         Ok(if wake {
-            Watcher::Woken(Box::new(TopicSubscriber::open_existing(
-                node, topic, options,
+            Watcher::Woken(Box::new(TopicSubscriber::with_access(
+                node, topic, options, access,
             )?))
         } else {
-            Watcher::Polled(TopicReader::open_existing(node, topic, options)?)
+            Watcher::Polled(TopicReader::with_access(node, topic, options, access)?)
         })
     }
 
