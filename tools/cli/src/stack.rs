@@ -60,6 +60,13 @@ pub fn up(prefix: &Prefix, args: &UpArgs) -> anyhow::Result<()> {
     }
     if args.bridge {
         command.args(["--enable", "bridge"]);
+        // The secure path here too: a development fleet with this robot's certificate.
+        if let Some((dir, endpoints)) = dev_fleet_for_up(prefix, args)? {
+            command.env("RECKON_FLEET", &dir);
+            if let Some(endpoint) = endpoints.first() {
+                command.env("RECKON_ZENOH_LISTEN", endpoint);
+            }
+        }
     }
     if args.foxglove {
         command.args(["--enable", "foxglove"]);
@@ -151,6 +158,34 @@ fn dev_fleet(
     Ok((dir, endpoints))
 }
 
+/// `reckon up --bridge`: the development fleet for the one robot (its id as the daemon will
+/// resolve it), unless a fleet is given or the session is insecure.
+fn dev_fleet_for_up(
+    prefix: &Prefix,
+    args: &UpArgs,
+) -> anyhow::Result<Option<(PathBuf, Vec<String>)>> {
+    if insecure_env() || std::env::var_os("RECKON_FLEET").is_some() {
+        return Ok(None);
+    }
+    let validated = reckond::config::load(args.config.as_deref()).map_err(|e| anyhow!("{e}"))?;
+    let explicit = std::env::var("RECKON_ROBOT_ID").ok();
+    let id = reckond::config::robot_id(explicit.as_deref(), &validated.config)
+        .map_err(|e| anyhow!("robot id: {e}"))?;
+    let listen_given = std::env::var_os("RECKON_ZENOH_LISTEN").is_some();
+    let (dir, endpoints) = dev_fleet(prefix, std::slice::from_ref(&id), listen_given)?;
+    eprintln!(
+        "reckon: development fleet in {} (robot {id}, operator station {DEV_STATION})",
+        dir.display()
+    );
+    Ok(Some((dir, endpoints)))
+}
+
+/// `RECKON_ZENOH_INSECURE` set to a true value.
+fn insecure_env() -> bool {
+    std::env::var("RECKON_ZENOH_INSECURE")
+        .is_ok_and(|v| matches!(v.as_str(), "1" | "true" | "yes" | "on"))
+}
+
 fn up_robots(prefix: &Prefix, args: &UpArgs, count: u32) -> anyhow::Result<()> {
     use signal_hook::consts::{SIGCHLD, SIGINT, SIGTERM};
     let daemon = daemon_path()?;
@@ -160,8 +195,7 @@ fn up_robots(prefix: &Prefix, args: &UpArgs, count: u32) -> anyhow::Result<()> {
     for id in &ids {
         reckon_kit::validate_robot_id(id).map_err(|e| anyhow!("--robot-name: {e}"))?;
     }
-    let insecure = std::env::var("RECKON_ZENOH_INSECURE")
-        .is_ok_and(|v| matches!(v.as_str(), "1" | "true" | "yes" | "on"));
+    let insecure = insecure_env();
     let explicit_fleet = std::env::var_os("RECKON_FLEET").is_some();
     let explicit_listen = std::env::var_os("RECKON_ZENOH_LISTEN").is_some();
     // The secure path by default: a development fleet (unless one is given, or insecure).
