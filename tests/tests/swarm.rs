@@ -463,3 +463,32 @@ fn a_frozen_ground_station_does_not_hold_the_robot_back_and_a_frozen_bridge_is_l
         "solo1's bridge frozen: lost after {lost_s:.2} s ({reason}), recovered after {back_s:.2} s"
     );
 }
+
+#[test]
+fn one_robot_up_with_its_bridge_is_reached_over_tls_by_the_tools_on_its_machine() {
+    let harness = Harness::new("up_bridge", Duration::from_secs(90));
+    let mut up = harness.command("reckon");
+    up.env("RECKON_ROBOT_ID", "solo")
+        .args(["up", "--bridge"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
+    let daemon = harness.spawn(up);
+    // No Zenoh flags: the tools find the development fleet and the robot's endpoint.
+    let mut status = Value::Null;
+    let found = reckon_tests::wait_until(Duration::from_secs(45), || {
+        let (ok, stdout, _) = harness.reckon(&["status", "--remote", "solo", "--json"]);
+        if ok && let Ok(value) = serde_json::from_str::<Value>(stdout.trim()) {
+            status = value;
+        }
+        ok
+    });
+    assert!(found, "reckon status --remote solo did not reach the robot");
+    assert_eq!(status["bridge"]["certificate"], "solo", "{status}");
+    assert_eq!(status["bridge"]["security"], "mutual-tls", "{status}");
+    let (ok, stdout, stderr) = harness.reckon(&["down"]);
+    assert!(ok, "reckon down: {stdout}{stderr}");
+    assert!(
+        harness.wait_exit(daemon, Duration::from_secs(30)).is_some(),
+        "the daemon did not stop"
+    );
+}
