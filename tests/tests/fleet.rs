@@ -102,6 +102,13 @@ impl Network {
         Ok(network)
     }
 
+    /// The network, or `None` with a SKIPPED message where namespaces cannot be made.
+    fn or_skip() -> Option<Self> {
+        Network::new()
+            .map_err(|error| eprintln!("SKIPPED: cannot make network namespaces here ({error})"))
+            .ok()
+    }
+
     fn namespace(&self, member: &str) -> &str {
         let index = MEMBERS.iter().position(|m| *m == member).unwrap();
         &self.names[index]
@@ -285,12 +292,8 @@ fn info(harness: &Harness, network: &Network, fleet: &Path, robot: &str) -> Valu
 #[test]
 fn only_the_fleet_gets_a_session_and_only_operators_command() {
     let harness = Harness::new("fleet_netns", Duration::from_secs(240));
-    let network = match Network::new() {
-        Ok(network) => network,
-        Err(error) => {
-            eprintln!("SKIPPED: cannot make network namespaces here ({error})");
-            return;
-        }
+    let Some(network) = Network::or_skip() else {
+        return;
     };
     let fleet = harness.dir.join("fleet");
     make_fleet(
@@ -691,12 +694,8 @@ fn a_lossy_then_partitioned_station_link_never_disturbs_the_robot_and_setpoints_
         eprintln!("SKIPPED: nft (nftables) is not installed");
         return;
     }
-    let network = match Network::new() {
-        Ok(network) => network,
-        Err(error) => {
-            eprintln!("SKIPPED: cannot make network namespaces here ({error})");
-            return;
-        }
+    let Some(network) = Network::or_skip() else {
+        return;
     };
     let fleet = harness.dir.join("fleet");
     make_fleet(
