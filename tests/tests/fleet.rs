@@ -269,6 +269,40 @@ fn bare_peer(network: &Network, member: &str, args: &[String]) -> Value {
     })
 }
 
+/// `reckon pub control/setpoint JSON --remote ROBOT` from `station`'s namespace, to its end.
+#[allow(clippy::too_many_arguments)]
+fn send_setpoints(
+    harness: &Harness,
+    network: &Network,
+    fleet: &Path,
+    station: &str,
+    robot: &str,
+    json: &str,
+    rate: &str,
+    count: &str,
+) {
+    let mut send = reckon_in(harness, network, station, fleet);
+    send.args([
+        "pub",
+        "control/setpoint",
+        json,
+        "--remote",
+        robot,
+        "--rate",
+        rate,
+        "--count",
+        count,
+        "--connect",
+        &endpoint(robot),
+    ]);
+    let output = harness.run(send);
+    assert!(
+        output.status.success(),
+        "reckon pub as {station}: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
 /// The bridge's `@info` of `robot` as the operator's tools see it.
 fn info(harness: &Harness, network: &Network, fleet: &Path, robot: &str) -> Value {
     let mut command = reckon_in(harness, network, "op", fleet);
@@ -514,25 +548,15 @@ fn only_the_fleet_gets_a_session_and_only_operators_command() {
     );
 
     // The observer's own setpoints: refused and counted by reason and sender.
-    let mut send = reckon_in(&harness, &network, "eye", &fleet);
-    send.args([
-        "pub",
-        "control/setpoint",
-        r#"{"mode":3,"speed_mm_s":300}"#,
-        "--remote",
+    send_setpoints(
+        &harness,
+        &network,
+        &fleet,
+        "eye",
         "r1",
-        "--rate",
+        r#"{"mode":3,"speed_mm_s":300}"#,
         "20",
-        "--count",
         "20",
-        "--connect",
-        &endpoint("r1"),
-    ]);
-    let output = harness.run(send);
-    assert!(
-        output.status.success(),
-        "reckon pub as the observer: {}",
-        String::from_utf8_lossy(&output.stderr)
     );
     let r1 = info(&harness, &network, &fleet, "r1");
     let eye = &r1["in"][0]["senders"]["eye"];
@@ -616,25 +640,15 @@ fn only_the_fleet_gets_a_session_and_only_operators_command() {
     // The operator turns r2; r1 stays.
     let r1_before = truth(&harness, "r1");
     let r2_before = truth(&harness, "r2");
-    let mut send = reckon_in(&harness, &network, "op", &fleet);
-    send.args([
-        "pub",
-        "control/setpoint",
-        r#"{"mode":2,"yaw_rad":1.5708}"#,
-        "--remote",
+    send_setpoints(
+        &harness,
+        &network,
+        &fleet,
+        "op",
         "r2",
-        "--rate",
+        r#"{"mode":2,"yaw_rad":1.5708}"#,
         "5",
-        "--count",
         "25",
-        "--connect",
-        &endpoint("r2"),
-    ]);
-    let output = harness.run(send);
-    assert!(
-        output.status.success(),
-        "reckon pub as the operator: {}",
-        String::from_utf8_lossy(&output.stderr)
     );
     let turned = wait_until(Duration::from_secs(20), || {
         moved(r2_before, truth(&harness, "r2")).1 > 0.5
