@@ -368,7 +368,7 @@ fn field_offsets_are_pinned() {
             ("sched_policy", 65),
             ("sched_priority", 66),
             ("nice", 67),
-            ("reserved", 68),
+            ("standby_pid", 68),
         ]
     );
     assert_eq!(

@@ -521,6 +521,8 @@ pub mod heartbeat_state {
     pub const DEGRADED: u8 = 2;
     /// Shutting down.
     pub const STOPPING: u8 = 3;
+    /// A warm standby: started, its ports open, waiting to be promoted (`RECKON_STANDBY`).
+    pub const STANDBY: u8 = 4;
 
     /// A name for a state byte.
     pub fn name(value: u8) -> &'static str {
@@ -529,6 +531,7 @@ pub mod heartbeat_state {
             RUNNING => "running",
             DEGRADED => "degraded",
             STOPPING => "stopping",
+            STANDBY => "standby",
             _ => "unknown",
         }
     }
@@ -623,8 +626,8 @@ wire_struct! {
         pub sched_priority: u8,
         /// Its nice value.
         pub nice: i8,
-        /// Zero.
-        pub reserved: [u8; 4],
+        /// Process id of its warm standby once that is ready; 0 when it has none.
+        pub standby_pid: u32,
     }
     msg = "uint8[32] name
 uint64 uptime_ms
@@ -637,7 +640,7 @@ uint8 state
 uint8 sched_policy
 uint8 sched_priority
 int8 nice
-uint8[4] reserved
+uint32 standby_pid
 ";
 }
 

@@ -23,6 +23,8 @@ pub fn spawn_generation() -> u32 {
 pub struct HeartbeatPublisher {
     publisher: TopicPublisher<Heartbeat>,
     template: Heartbeat,
+    /// A warm standby not promoted yet ([`crate::standby`]).
+    standby: bool,
 }
 
 impl HeartbeatPublisher {
@@ -35,13 +37,29 @@ impl HeartbeatPublisher {
             service: FixedText::new(service_name),
             ..Heartbeat::default()
         };
+        let standby = crate::standby::is_standby();
         let mut heartbeat = Self {
             publisher,
             template,
+            standby,
         };
-        // The first beat at once: the daemon takes it as "ready" and times restarts by it.
-        heartbeat.beat(reckon_ipc_types::heartbeat_state::STARTING)?;
+        // The first beat at once: the daemon takes it as "ready" and times restarts by it. A
+        // standby's first beat comes from `standby::hold`, once every port is open.
+        if !standby {
+            heartbeat.beat(reckon_ipc_types::heartbeat_state::STARTING)?;
+        }
         Ok(heartbeat)
+    }
+
+    /// True while this process is a standby waiting to be promoted.
+    pub fn is_standby(&self) -> bool {
+        self.standby
+    }
+
+    /// Ends the standby: the first beat as the active process, at once.
+    pub(crate) fn promote(&mut self) -> anyhow::Result<()> {
+        self.standby = false;
+        self.beat(reckon_ipc_types::heartbeat_state::STARTING)
     }
 
     /// Beats in `state`, logging (not returning) a failure: a lost beat is the daemon's to

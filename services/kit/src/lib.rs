@@ -9,7 +9,8 @@
 //! - [`clock`]: `CLOCK_MONOTONIC` nanoseconds, the only clock that stamps samples;
 //! - [`logging`]: `tracing` to stderr, filtered by `RUST_LOG`;
 //! - [`paths`]: the stack's private runtime, state and logs directories, checked before use;
-//! - [`signals`]: SIGTERM/SIGINT as a clean stop for loops that do not use a WaitSet.
+//! - [`signals`]: SIGTERM/SIGINT as a clean stop for loops that do not use a WaitSet;
+//! - [`standby`]: a warm standby's wait to be promoted.
 //!
 //! Services wait on a `WaitSet` (see [`node::waitset`]), never by polling.
 
@@ -28,6 +29,7 @@ pub mod rate;
 pub mod realtime;
 pub mod service;
 pub mod signals;
+pub mod standby;
 pub mod topic;
 
 pub use clock::monotonic_ns;

@@ -1,0 +1,81 @@
+//! Warm standby: a second process of a service that the daemon starts while the first one
+//! runs, so that a crash is answered by a promotion instead of a cold start.
+//!
+//! A standby runs its `main` like any process: it loads its configuration, creates its node
+//! and opens every port (its heartbeat publisher sends nothing yet), then calls [`hold`]
+//! before it touches the hardware or any state the active process still owns (the serial
+//! port, the checkpoint). There it beats `heartbeat_state::STANDBY` at once and every
+//! [`HEARTBEAT_PERIOD`] and waits for [`PROMOTE_SIGNAL`];
+//! on it, it beats `STARTING` at once and goes on as a started process would. The daemon
+//! blocks the signal between fork and exec, so no thread of the standby can die of it before
+//! [`hold`] waits for it; SIGTERM while held ends the standby (nothing was opened yet).
+//!
+//! Outside a standby (`RECKON_STANDBY` unset) [`hold`] returns at once.
+
+use crate::HeartbeatPublisher;
+use crate::heartbeat::HEARTBEAT_PERIOD;
+use anyhow::Context;
+use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
+use nix::sys::signal::{SigSet, Signal};
+use nix::sys::signalfd::{SfdFlags, SignalFd};
+use reckon_ipc_types::heartbeat_state;
+use std::os::fd::AsFd;
+
+/// The environment variable that makes a process a standby (`1`).
+pub const STANDBY_ENV: &str = "RECKON_STANDBY";
+
+/// The signal that promotes a standby.
+pub const PROMOTE_SIGNAL: Signal = Signal::SIGUSR1;
+
+/// True when the daemon started this process as a standby.
+pub fn is_standby() -> bool {
+    std::env::var(STANDBY_ENV).is_ok_and(|value| value == "1")
+}
+
+/// The signal set of [`PROMOTE_SIGNAL`], for the daemon to block in a standby before exec.
+pub fn promote_set() -> SigSet {
+    let mut set = SigSet::empty();
+    set.add(PROMOTE_SIGNAL);
+    set
+}
+
+/// In a standby: beats `STANDBY` and waits until promoted, then beats `STARTING` and returns
+/// how long it waited [ns]. Otherwise returns 0 at once.
+pub fn hold(heartbeat: &mut HeartbeatPublisher) -> anyhow::Result<u64> {
+    if !heartbeat.is_standby() {
+        return Ok(0);
+    }
+    let set = promote_set();
+    // Blocked since exec (the daemon's doing); blocking it again costs nothing and makes a
+    // standby started by hand safe too.
+    set.thread_block()
+        .context("blocking the promotion signal")?;
+    let promotions = SignalFd::with_flags(&set, SfdFlags::SFD_NONBLOCK | SfdFlags::SFD_CLOEXEC)
+        .context("opening a signalfd for the promotion signal")?;
+    let since = crate::monotonic_ns();
+    // The daemon takes this first beat as "ready to take over".
+    heartbeat.beat(heartbeat_state::STANDBY)?;
+    tracing::info!("warm standby: ports open, waiting to be promoted");
+    let period_ms = u16::try_from(HEARTBEAT_PERIOD.as_millis()).unwrap_or(u16::MAX);
+    loop {
+        let mut fds = [PollFd::new(promotions.as_fd(), PollFlags::POLLIN)];
+        match poll(&mut fds, PollTimeout::from(period_ms)) {
+            Ok(0) | Err(nix::errno::Errno::EINTR) => {
+                heartbeat.beat_or_warn(heartbeat_state::STANDBY)
+            }
+            Ok(_) => {
+                if matches!(promotions.read_signal(), Ok(Some(_))) {
+                    break;
+                }
+            }
+            Err(error) => return Err(error).context("waiting to be promoted"),
+        }
+    }
+    heartbeat.promote()?;
+    let waited_ns = crate::monotonic_ns().saturating_sub(since);
+    tracing::info!(
+        "promoted after {:.1} s as a standby: taking over",
+        waited_ns as f64 * 1e-9
+    );
+    Ok(waited_ns)
+}
