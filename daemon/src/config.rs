@@ -101,6 +101,12 @@ pub struct ServiceConfig {
     /// Lock its memory (`mlockall`) and pre-fault its stack: for the control path.
     #[serde(default)]
     pub lock_memory: bool,
+    /// Keep a warm standby: a second process, started while the first runs, with its node and
+    /// ports open, waiting (`reckon_kit::standby`); a crash promotes it instead of starting
+    /// a new process. The first restart after a stable run is then immediate; later ones in a
+    /// row still wait their backoff. The service must call `reckon_kit::standby::hold`.
+    #[serde(default)]
+    pub standby: bool,
 }
 
 /// The daemon's own scheduling (`[daemon]`); its children do not inherit it.
@@ -301,6 +307,12 @@ pub fn validate(loaded: Loaded<DaemonConfig>) -> Result<Validated, ConfigError> 
             &service.cpus,
         ) {
             return Err(loaded.reject(&key(field), message));
+        }
+        if service.standby && service.restart == RestartPolicy::Never {
+            return Err(loaded.reject(
+                &key("standby"),
+                "a standby is only ever promoted by a restart: restart = \"never\" never uses it",
+            ));
         }
         if service.backoff_initial_ms > service.backoff_max_ms {
             return Err(loaded.reject(&key("backoff_initial_ms"), "larger than backoff_max_ms"));

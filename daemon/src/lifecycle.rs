@@ -17,7 +17,14 @@
 //! - a wake much later than the core's own next deadline is a stall of the supervisor: every
 //!   heartbeat deadline starts again, nobody is blamed;
 //! - shutdown stops the running services one at a time in reverse dependency order (SIGTERM,
-//!   SIGKILL after `stop_timeout_ms`), then the daemon exits.
+//!   SIGKILL after `stop_timeout_ms`), then the daemon exits;
+//! - a service with `standby = true` gets a warm standby once it runs (and the cleanup is
+//!   done): a second process that beats `STANDBY` and waits. A restart promotes a ready
+//!   standby ([`reckon_kit::standby::PROMOTE_SIGNAL`]) instead of spawning, without waiting
+//!   for the cleanup (its ports are open); the first restart after a stable run does so at
+//!   once, later ones in a row after their backoff. A standby is retired (SIGTERM) when its
+//!   service stops, is restarted by an operator, fails or the daemon shuts down; one that
+//!   exits or goes silent on its own is replaced after [`STANDBY_RETRY_NS`], doubling.
 
 use crate::config::{Escalation, ServiceConfig};
 use crate::control::ControlCommand;
@@ -44,6 +51,9 @@ pub const CLEANUP_WAIT_NS: u64 = ms(200);
 /// two of the logger's 50 ms batches, so that it has read every sample the gone service used
 /// before their publishers go too (iceoryx2 drops a gone publisher's unread samples).
 pub const SHUTDOWN_SETTLE_NS: u64 = ms(100);
+/// After a standby failed, the next one starts this long later, doubled for each failure in
+/// a row up to 32 times [ns].
+pub const STANDBY_RETRY_NS: u64 = ms(1000);
 
 /// A spawned process of a service.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -58,6 +68,17 @@ pub struct Process {
     pub alive_until_ns: u64,
     /// A fault-injected SIGSTOP ends (SIGCONT) at this time.
     pub resume_at_ns: Option<u64>,
+}
+
+/// A service's warm standby.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Standby {
+    /// Its process (its `alive_until_ns` is its heartbeat deadline).
+    pub process: Process,
+    /// It beat `STANDBY`: its ports are open, it can be promoted.
+    pub ready: bool,
+    /// Asked to go (SIGTERM) or killed: never promoted, its exit is expected.
+    pub retiring: bool,
 }
 
 /// Where a service is in its life.
@@ -134,18 +155,31 @@ impl Phase {
 pub enum Input {
     /// Time passed (the wait reached [`Lifecycle::next_deadline_ns`], or anything woke it).
     Timer,
-    /// The [`Action::Spawn`] of `service` made process `pid`.
-    Spawned { service: usize, pid: u32 },
-    /// The [`Action::Spawn`] of `service` failed.
-    SpawnFailed { service: usize, message: String },
+    /// The [`Action::Spawn`] of `service` with `generation` made process `pid`.
+    Spawned {
+        service: usize,
+        generation: u32,
+        pid: u32,
+    },
+    /// The [`Action::Spawn`] of `service` with `generation` failed.
+    SpawnFailed {
+        service: usize,
+        generation: u32,
+        message: String,
+    },
     /// Child `pid` ended: its exit code or the signal that ended it.
     Exited {
         pid: u32,
         code: Option<i32>,
         signal: Option<i32>,
     },
-    /// A heartbeat from `pid` carrying spawn generation `generation`.
-    Heartbeat { pid: u32, generation: u32 },
+    /// A heartbeat from `pid` carrying spawn generation `generation`; `standby` when its
+    /// state is `STANDBY`.
+    Heartbeat {
+        pid: u32,
+        generation: u32,
+        standby: bool,
+    },
     /// A control request, decoded and allowed by policy.
     Control(ControlCommand),
     /// The dead-node cleanup [`Action::Cleanup`] `ticket` (and every earlier one) is done.
@@ -166,12 +200,13 @@ pub enum Target {
 /// What the supervisor does.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Action {
-    /// Spawn `service` with `generation` (its `restarts` so far, for `RECKON_RESTART`); answer
-    /// with [`Input::Spawned`] or [`Input::SpawnFailed`].
+    /// Spawn `service` with `generation` (its `restarts` so far, for `RECKON_RESTART`), as a
+    /// warm standby when `standby`; answer with [`Input::Spawned`] or [`Input::SpawnFailed`].
     Spawn {
         service: usize,
         generation: u32,
         restarts: u32,
+        standby: bool,
     },
     /// Send `signal`.
     Signal { target: Target, signal: Signal },
@@ -223,6 +258,12 @@ pub struct Service {
     pub want: bool,
     /// Restarts after crashes so far.
     pub restarts: u32,
+    /// Its warm standby, if it has one now.
+    pub standby: Option<Standby>,
+    /// No new standby before this [ns] (after one failed).
+    standby_not_before_ns: u64,
+    /// Standbys that failed in a row.
+    standby_failures: u32,
     last_exit_code: i32,
     last_exit_signal: i32,
     last_latency_us: u64,
@@ -286,6 +327,9 @@ impl Lifecycle {
                 phase: Phase::Stopped,
                 want,
                 restarts: 0,
+                standby: None,
+                standby_not_before_ns: 0,
+                standby_failures: 0,
                 last_exit_code: -1,
                 last_exit_signal: 0,
                 last_latency_us: 0,
@@ -337,14 +381,25 @@ impl Lifecycle {
         self.check_stall(now_ns);
         match input {
             Input::Timer => self.timers(now_ns),
-            Input::Spawned { service, pid } => {
-                if let Phase::Starting(process) = &mut self.services[service].phase
-                    && process.pid == 0
-                {
-                    process.pid = pid;
-                }
+            Input::Spawned {
+                service,
+                generation,
+                pid,
+            } => self.on_spawned(service, generation, pid),
+            Input::SpawnFailed {
+                service,
+                generation,
+                message,
+            } if self.services[service]
+                .standby
+                .is_some_and(|s| s.process.generation == generation) =>
+            {
+                self.services[service].standby = None;
+                self.standby_failed(service, now_ns, &format!("standby not started: {message}"));
             }
-            Input::SpawnFailed { service, message } => {
+            Input::SpawnFailed {
+                service, message, ..
+            } => {
                 self.event(
                     event_kind::EXITED,
                     log_level::ERROR,
@@ -355,7 +410,11 @@ impl Lifecycle {
                 self.after_exit(service, ExitKind::Code(127), now_ns, 0);
             }
             Input::Exited { pid, code, signal } => self.on_exit(pid, code, signal, now_ns),
-            Input::Heartbeat { pid, generation } => self.on_heartbeat(pid, generation, now_ns),
+            Input::Heartbeat {
+                pid,
+                generation,
+                standby,
+            } => self.on_heartbeat(pid, generation, standby, now_ns),
             Input::Control(command) => self.control(command, now_ns),
             Input::CleanupDone { ticket } => {
                 if self
@@ -368,6 +427,7 @@ impl Lifecycle {
             Input::Terminate => self.begin_shutdown("termination requested"),
         }
         self.start_due(now_ns);
+        self.retire_unwanted_standbys(now_ns);
         if self.shutdown {
             self.advance_shutdown(now_ns);
         }
@@ -408,6 +468,20 @@ impl Lifecycle {
             if let Some(due) = due {
                 next = next.min(due);
             }
+            match &service.standby {
+                Some(standby) if standby.process.pid != 0 => {
+                    next = next.min(standby.process.alive_until_ns);
+                }
+                // (While a cleanup is outstanding, its own deadline wakes the spawn.)
+                None if service.config.standby
+                    && !self.shutdown
+                    && self.cleanup_outstanding.is_none()
+                    && matches!(service.phase, Phase::Running(_)) =>
+                {
+                    next = next.min(service.standby_not_before_ns);
+                }
+                _ => {}
+            }
         }
         next
     }
@@ -425,6 +499,10 @@ impl Lifecycle {
                 last_exit_code: service.last_exit_code,
                 last_exit_signal: service.last_exit_signal,
                 state: service.phase.wire(),
+                standby_pid: service
+                    .standby
+                    .filter(|s| s.ready && !s.retiring)
+                    .map_or(0, |s| s.process.pid),
                 ..ServiceStatusRow::default()
             }
         })
@@ -492,6 +570,10 @@ impl Lifecycle {
                 process.alive_until_ns = process.alive_until_ns.max(now + ms(timeout));
                 forgiven += 1;
             }
+            if let Some(standby) = service.standby.as_mut() {
+                let timeout = ms(service.config.heartbeat_timeout_ms);
+                standby.process.alive_until_ns = standby.process.alive_until_ns.max(now + timeout);
+            }
         }
         self.event(
             event_kind::INFO,
@@ -520,6 +602,15 @@ impl Lifecycle {
         if self.shutdown {
             return;
         }
+        // Promotions first: a standby's ports are open, it waits for no cleanup.
+        for position in 0..self.order.len() {
+            let index = self.order[position];
+            let due =
+                matches!(self.services[index].phase, Phase::Backoff { due_ns } if due_ns <= now);
+            if due && self.dependencies_running(index) {
+                self.promote(index, now);
+            }
+        }
         let cleanup_pending = self
             .cleanup_outstanding
             .is_some_and(|(_, since)| now < since + CLEANUP_WAIT_NS);
@@ -538,30 +629,189 @@ impl Lifecycle {
                 self.spawn(index, now);
             }
         }
+        for position in 0..self.order.len() {
+            let index = self.order[position];
+            let service = &self.services[index];
+            if service.config.standby
+                && service.standby.is_none()
+                && matches!(service.phase, Phase::Running(_))
+                && now >= service.standby_not_before_ns
+            {
+                self.spawn_standby(index, now);
+            }
+        }
     }
 
-    fn spawn(&mut self, index: usize, now: u64) {
+    fn next_generation(&mut self) -> u32 {
         let generation = self.next_generation;
         self.next_generation = self.next_generation.wrapping_add(1).max(1);
-        let service = &mut self.services[index];
-        service.phase = Phase::Starting(Process {
+        generation
+    }
+
+    /// A new process of `index` (pid 0 until the spawn is confirmed), asked of the supervisor.
+    fn new_process(&mut self, index: usize, now: u64, standby: bool) -> Process {
+        let generation = self.next_generation();
+        let service = &self.services[index];
+        let process = Process {
             pid: 0,
             generation,
             started_ns: now,
             alive_until_ns: now + ms(service.config.ready_timeout_ms),
             resume_at_ns: None,
-        });
-        let restarts = service.restarts;
+        };
         self.out.push(Action::Spawn {
             service: index,
             generation,
-            restarts,
+            restarts: service.restarts,
+            standby,
         });
+        process
+    }
+
+    fn spawn_standby(&mut self, index: usize, now: u64) {
+        let process = self.new_process(index, now, true);
+        self.services[index].standby = Some(Standby {
+            process,
+            ready: false,
+            retiring: false,
+        });
+    }
+
+    /// Promotes the ready standby of `index`, if it has one: it becomes the starting process.
+    fn promote(&mut self, index: usize, now: u64) -> bool {
+        let service = &mut self.services[index];
+        let Some(standby) = service
+            .standby
+            .filter(|s| s.ready && !s.retiring && s.process.pid != 0)
+        else {
+            return false;
+        };
+        service.standby = None;
+        let pid = standby.process.pid;
+        service.phase = Phase::Starting(Process {
+            started_ns: now,
+            alive_until_ns: now + ms(service.config.ready_timeout_ms),
+            resume_at_ns: None,
+            ..standby.process
+        });
+        self.signal(Target::Process(pid), reckon_kit::standby::PROMOTE_SIGNAL);
+        self.event(
+            event_kind::INFO,
+            log_level::INFO,
+            Some(index),
+            (pid, 0, 0),
+            format!("promoting the standby (pid {pid})"),
+        );
+        true
+    }
+
+    fn on_spawned(&mut self, index: usize, generation: u32, pid: u32) {
+        let service = &mut self.services[index];
+        if let Some(standby) = service
+            .standby
+            .as_mut()
+            .filter(|s| s.process.generation == generation && s.process.pid == 0)
+        {
+            standby.process.pid = pid;
+            if standby.retiring {
+                self.terminate(pid);
+            }
+        } else if let Phase::Starting(process) = &mut service.phase
+            && process.pid == 0
+            && process.generation == generation
+        {
+            process.pid = pid;
+        }
+    }
+
+    /// A standby failed (exited, silent, not started): the next one comes later.
+    fn standby_failed(&mut self, index: usize, now: u64, why: &str) {
+        let service = &mut self.services[index];
+        let delay = STANDBY_RETRY_NS << service.standby_failures.min(5);
+        service.standby_failures += 1;
+        service.standby_not_before_ns = now + delay;
+        self.event(
+            event_kind::INFO,
+            log_level::WARNING,
+            Some(index),
+            (0, 0, delay / ms(1)),
+            format!("{why}; another standby in {} s", delay / ms(1000)),
+        );
+    }
+
+    /// SIGTERM to every standby whose service no longer wants one: stopped, stopping
+    /// (an operator's restart starts afresh), failed, or the daemon shutting down.
+    fn retire_unwanted_standbys(&mut self, now: u64) {
+        for index in 0..self.services.len() {
+            let service = &mut self.services[index];
+            let keep = !self.shutdown
+                && service.want
+                && matches!(
+                    service.phase,
+                    Phase::Starting(_)
+                        | Phase::Running(_)
+                        | Phase::Killed(_)
+                        | Phase::Backoff { .. }
+                );
+            let Some(standby) = service.standby.as_mut().filter(|s| !s.retiring) else {
+                continue;
+            };
+            if keep {
+                continue;
+            }
+            standby.retiring = true;
+            // SIGKILL if it is still there after the stop timeout.
+            standby.process.alive_until_ns = now + ms(service.config.stop_timeout_ms);
+            let pid = standby.process.pid;
+            if pid != 0 {
+                self.terminate(pid);
+            }
+        }
+    }
+
+    fn on_standby_exit(
+        &mut self,
+        index: usize,
+        pid: u32,
+        code: Option<i32>,
+        signal: Option<i32>,
+        now: u64,
+    ) {
+        let Some(standby) = self.services[index].standby.take() else {
+            return;
+        };
+        self.signal(Target::Group(pid), Signal::SIGKILL);
+        self.cleanup_ticket += 1;
+        self.cleanup_outstanding = Some((self.cleanup_ticket, now));
+        self.out.push(Action::Cleanup {
+            ticket: self.cleanup_ticket,
+        });
+        if standby.retiring {
+            return;
+        }
+        let how = match (code, signal) {
+            (_, Some(signal)) => format!("killed by signal {signal} ({})", signal_name(signal)),
+            (Some(code), None) => format!("exited with code {code}"),
+            (None, None) => "ended".to_string(),
+        };
+        self.standby_failed(index, now, &format!("the standby (pid {pid}) {how}"));
+    }
+
+    fn spawn(&mut self, index: usize, now: u64) {
+        let process = self.new_process(index, now, false);
+        self.services[index].phase = Phase::Starting(process);
     }
 
     fn on_exit(&mut self, pid: u32, code: Option<i32>, signal: Option<i32>, now: u64) {
         if pid == 0 {
             return;
+        }
+        if let Some(index) = self
+            .services
+            .iter()
+            .position(|s| s.standby.is_some_and(|sb| sb.process.pid == pid))
+        {
+            return self.on_standby_exit(index, pid, code, signal, now);
         }
         let Some(index) = self
             .services
@@ -642,17 +892,26 @@ impl Lifecycle {
             .on_exit(&service.config, exit, now, ran_for_ns, jitter)
         {
             Decision::RestartAfterNs(delay) => {
+                // The first restart after a stable run takes a ready standby at once.
+                let at_once = service.tracker.in_a_row() == 1
+                    && service.standby.is_some_and(|s| s.ready && !s.retiring);
+                let delay = if at_once { 0 } else { delay };
                 service.phase = Phase::Backoff {
                     due_ns: now + delay,
                 };
                 service.restarts += 1;
                 let restarts = service.restarts;
+                let message = if at_once {
+                    format!("restart {restarts}: the standby takes over at once")
+                } else {
+                    format!("restart {restarts} in {} ms", delay / ms(1))
+                };
                 self.event(
                     event_kind::RESTARTING,
                     log_level::WARNING,
                     Some(index),
                     (0, restarts as i32, delay / ms(1)),
-                    format!("restart {restarts} in {} ms", delay / ms(1)),
+                    message,
                 );
             }
             Decision::GiveUp => {
@@ -731,7 +990,34 @@ impl Lifecycle {
         self.next_latch_ns = now;
     }
 
-    fn on_heartbeat(&mut self, pid: u32, generation: u32, now: u64) {
+    fn on_heartbeat(&mut self, pid: u32, generation: u32, standby: bool, now: u64) {
+        if let Some(index) = self.services.iter().position(|s| {
+            s.standby
+                .is_some_and(|sb| sb.process.pid == pid && sb.process.generation == generation)
+        }) {
+            let service = &mut self.services[index];
+            let timeout_ns = ms(service.config.heartbeat_timeout_ms);
+            let Some(sb) = service
+                .standby
+                .as_mut()
+                .filter(|sb| !sb.retiring && standby)
+            else {
+                return;
+            };
+            sb.process.alive_until_ns = now + timeout_ns;
+            if !sb.ready {
+                sb.ready = true;
+                service.standby_failures = 0;
+                self.event(
+                    event_kind::INFO,
+                    log_level::INFO,
+                    Some(index),
+                    (pid, 0, 0),
+                    format!("standby ready (pid {pid}): a crash promotes it"),
+                );
+            }
+            return;
+        }
         let Some(index) = self.services.iter().position(|s| {
             s.phase
                 .process()
@@ -743,6 +1029,8 @@ impl Lifecycle {
         let timeout_ns = ms(service.config.heartbeat_timeout_ms);
         match &mut service.phase {
             Phase::Running(process) => process.alive_until_ns = now + timeout_ns,
+            // A promoted standby's last STANDBY beat, sent before the promotion reached it.
+            Phase::Starting(_) if standby => {}
             Phase::Starting(process) => {
                 let mut process = *process;
                 process.alive_until_ns = now + timeout_ns;
@@ -832,6 +1120,32 @@ impl Lifecycle {
                 }
                 _ => {}
             }
+        }
+        for index in 0..self.services.len() {
+            let Some(standby) = self.services[index]
+                .standby
+                .as_mut()
+                .filter(|s| s.process.pid != 0 && now > s.process.alive_until_ns)
+            else {
+                continue;
+            };
+            let pid = standby.process.pid;
+            let retired = std::mem::replace(&mut standby.retiring, true);
+            standby.process.alive_until_ns = u64::MAX;
+            let what = if standby.ready {
+                "went silent"
+            } else {
+                "never became ready"
+            };
+            self.signal(Target::Group(pid), Signal::SIGKILL);
+            if retired {
+                continue;
+            }
+            self.standby_failed(
+                index,
+                now,
+                &format!("the standby (pid {pid}) {what}: killed"),
+            );
         }
         if self.safe_stop.is_some() && now >= self.next_zero_ns {
             self.zero_wheels(now);
@@ -1026,6 +1340,11 @@ impl Lifecycle {
             .copied()
             .find(|&i| self.services[i].phase.process().is_some());
         let Some(index) = next else {
+            if self.services.iter().any(|s| s.standby.is_some()) {
+                // Only standbys are left: no settle to wait for, only their exits.
+                self.last_gone_ns = None;
+                return;
+            }
             if !self.exit_sent {
                 self.exit_sent = true;
                 self.out.push(Action::Status);
@@ -1118,10 +1437,15 @@ mod tests {
             while let Some(input) = pending.pop() {
                 for action in self.core.on(input, self.now) {
                     match &action {
-                        Action::Spawn { service, .. } => {
+                        Action::Spawn {
+                            service,
+                            generation,
+                            ..
+                        } => {
                             self.next_pid += 1;
                             pending.push(Input::Spawned {
                                 service: *service,
+                                generation: *generation,
                                 pid: self.next_pid,
                             });
                         }
@@ -1170,6 +1494,21 @@ mod tests {
             self.on(Input::Heartbeat {
                 pid: process.pid,
                 generation: process.generation,
+                standby: false,
+            })
+        }
+
+        fn standby(&self, name: &str) -> Option<Standby> {
+            self.core.services()[self.index(name)].standby
+        }
+
+        /// The standby of `name` beats `STANDBY` (or, `standby` false, as an active process).
+        fn beat_standby(&mut self, name: &str, standby: bool) -> Vec<Action> {
+            let process = self.standby(name).expect("a standby").process;
+            self.on(Input::Heartbeat {
+                pid: process.pid,
+                generation: process.generation,
+                standby,
             })
         }
 
@@ -1360,7 +1699,11 @@ mod tests {
                 (process.pid, process.generation.wrapping_add(1)),
                 (process.pid, 0),
             ] {
-                rig.on(Input::Heartbeat { pid, generation });
+                rig.on(Input::Heartbeat {
+                    pid,
+                    generation,
+                    standby: false,
+                });
             }
             killed |= matches!(rig.phase("a"), Phase::Killed(_));
         }
@@ -1606,8 +1949,10 @@ mod tests {
     fn a_failed_spawn_counts_as_an_exit_and_is_retried() {
         let mut rig = Rig::new(&[("a", "")]);
         rig.core.on(Input::Timer, rig.now);
+        let generation = rig.process("a").generation;
         let actions = rig.on(Input::SpawnFailed {
             service: 0,
+            generation,
             message: "cannot start x: No such file".into(),
         });
         assert_eq!(
@@ -1668,5 +2013,187 @@ mod tests {
             rig.now + ms(100),
             "the backoff"
         );
+    }
+
+    fn standby_spawns(actions: &[Action]) -> usize {
+        actions
+            .iter()
+            .filter(|a| matches!(a, Action::Spawn { standby: true, .. }))
+            .count()
+    }
+
+    /// One service with a standby, up, its standby ready; returns the standby's pid.
+    fn with_ready_standby() -> (Rig, u32) {
+        let mut rig = Rig::new(&[("a", "standby = true")]);
+        rig.up();
+        let standby = rig.standby("a").expect("a standby once the service runs");
+        assert!(!standby.ready);
+        // A beat in another state than STANDBY does not make it ready.
+        rig.beat_standby("a", false);
+        assert!(!rig.standby("a").expect("standby").ready);
+        let actions = rig.beat_standby("a", true);
+        assert!(rig.standby("a").expect("standby").ready);
+        assert_eq!(
+            events(&actions, event_kind::INFO),
+            [format!(
+                "standby ready (pid {}): a crash promotes it",
+                standby.process.pid
+            )]
+        );
+        (rig, standby.process.pid)
+    }
+
+    #[test]
+    fn a_crash_promotes_the_ready_standby_at_once_and_a_new_standby_follows() {
+        let (mut rig, standby) = with_ready_standby();
+        let generation = rig.standby("a").expect("standby").process.generation;
+        // Not even the cleanup of the dead process is waited for.
+        rig.answer_cleanups = false;
+        let actions = rig.exit("a", None, Some(9));
+        assert_eq!(spawns(&actions), 0, "{actions:?}");
+        assert!(signals(&actions).contains(&(
+            Target::Process(standby),
+            reckon_kit::standby::PROMOTE_SIGNAL
+        )));
+        assert_eq!(
+            events(&actions, event_kind::RESTARTING),
+            ["restart 1: the standby takes over at once"]
+        );
+        assert!(matches!(rig.phase("a"), Phase::Starting(p) if p.pid == standby));
+        assert_eq!(rig.standby("a"), None);
+        // Its last STANDBY beat, sent before the signal reached it, is not readiness.
+        rig.advance(1);
+        rig.on(Input::Heartbeat {
+            pid: standby,
+            generation,
+            standby: true,
+        });
+        assert!(matches!(rig.phase("a"), Phase::Starting(_)));
+        rig.advance(2);
+        let actions = rig.beat("a");
+        assert_eq!(
+            events(&actions, event_kind::READY),
+            ["ready again; restart latency 3.0 ms"]
+        );
+        // The next standby waits for the cleanup, then comes.
+        assert_eq!(standby_spawns(&actions), 0);
+        rig.answer_cleanups = true;
+        let actions = rig.advance(CLEANUP_WAIT_NS / ms(1) + 1);
+        assert_eq!(standby_spawns(&actions), 1, "{actions:?}");
+        assert_ne!(
+            rig.standby("a").expect("a new standby").process.pid,
+            standby
+        );
+    }
+
+    #[test]
+    fn a_crash_loop_still_backs_off_before_the_standby_takes_over() {
+        let (mut rig, _) = with_ready_standby();
+        rig.exit("a", None, Some(9));
+        rig.advance(1);
+        rig.beat("a");
+        rig.advance(1);
+        rig.beat_standby("a", true);
+        let second = rig.standby("a").expect("a second standby").process.pid;
+        // The second crash in a row, long before a stable run: the backoff doubled.
+        let actions = rig.exit("a", Some(1), None);
+        assert_eq!(
+            events(&actions, event_kind::RESTARTING),
+            ["restart 2 in 200 ms"]
+        );
+        let promoted = |actions: &[Action]| {
+            signals(actions)
+                .contains(&(Target::Process(second), reckon_kit::standby::PROMOTE_SIGNAL))
+        };
+        assert!(!promoted(&rig.advance(199)));
+        let actions = rig.advance(2);
+        assert!(promoted(&actions), "{actions:?}");
+        assert_eq!(spawns(&actions), 0);
+    }
+
+    #[test]
+    fn a_standby_that_dies_or_never_beats_is_replaced_later_and_never_promoted() {
+        let (mut rig, standby) = with_ready_standby();
+        let actions = rig.on(Input::Exited {
+            pid: standby,
+            code: Some(1),
+            signal: None,
+        });
+        assert_eq!(
+            events(&actions, event_kind::INFO),
+            [format!(
+                "the standby (pid {standby}) exited with code 1; another standby in 1 s"
+            )]
+        );
+        assert!(matches!(rig.phase("a"), Phase::Running(_)));
+        assert_eq!(standby_spawns(&rig.advance_beating(900, &["a"])), 0);
+        assert_eq!(standby_spawns(&rig.advance_beating(200, &["a"])), 1);
+        // This one never beats: killed at its ready timeout, the next one 2 s later.
+        let silent = rig.standby("a").expect("standby").process.pid;
+        let actions = rig.advance_beating(2000, &["a"]);
+        assert!(signals(&actions).contains(&(Target::Group(silent), Signal::SIGKILL)));
+        assert_eq!(
+            events(&actions, event_kind::INFO),
+            [format!(
+                "the standby (pid {silent}) never became ready: killed; another standby in 2 s"
+            )]
+        );
+        // A crash meanwhile restarts the service the usual way.
+        let actions = rig.exit("a", None, Some(9));
+        assert!(
+            !signals(&actions)
+                .iter()
+                .any(|(_, s)| *s == reckon_kit::standby::PROMOTE_SIGNAL)
+        );
+        assert!(matches!(rig.phase("a"), Phase::Backoff { .. }));
+        assert_eq!(spawns(&rig.advance(101)), 1);
+        // The killed standby's exit is expected: no new complaint.
+        let actions = rig.on(Input::Exited {
+            pid: silent,
+            code: None,
+            signal: Some(9),
+        });
+        assert!(events(&actions, event_kind::INFO).is_empty(), "{actions:?}");
+    }
+
+    #[test]
+    fn stop_restart_and_shutdown_retire_the_standby() {
+        let (mut rig, standby) = with_ready_standby();
+        let (ok, _, actions) = rig.control(ControlCommand::Stop { service: 0 });
+        assert!(ok);
+        assert!(signals(&actions).contains(&(Target::Group(standby), Signal::SIGTERM)));
+        let actions = rig.on(Input::Exited {
+            pid: standby,
+            code: None,
+            signal: Some(15),
+        });
+        assert!(events(&actions, event_kind::INFO).is_empty(), "{actions:?}");
+        rig.exit("a", Some(0), None);
+        assert_eq!(rig.standby("a"), None);
+
+        // An operator's restart starts a new process, not the standby.
+        let (mut rig, standby) = with_ready_standby();
+        let (_, _, actions) = rig.control(ControlCommand::Start {
+            service: 0,
+            restart: true,
+        });
+        assert!(signals(&actions).contains(&(Target::Group(standby), Signal::SIGTERM)));
+        let actions = rig.exit("a", Some(0), None);
+        assert_eq!(spawns(&actions), 1, "{actions:?}");
+
+        // A shutdown waits for the standby too; one that ignores SIGTERM is killed.
+        let (mut rig, standby) = with_ready_standby();
+        let actions = rig.on(Input::Terminate);
+        assert!(signals(&actions).contains(&(Target::Group(standby), Signal::SIGTERM)));
+        rig.exit("a", Some(0), None);
+        let actions = rig.advance(600);
+        assert!(!actions.contains(&Action::Exit));
+        assert!(signals(&actions).contains(&(Target::Group(standby), Signal::SIGKILL)));
+        let actions = rig.on(Input::Exited {
+            pid: standby,
+            code: None,
+            signal: Some(9),
+        });
+        assert!(actions.contains(&Action::Exit), "{actions:?}");
     }
 }

@@ -81,6 +81,11 @@ impl RestartTracker {
         Decision::RestartAfterNs((base_ms * spread * 1e6).max(0.0) as u64)
     }
 
+    /// Restarts in a row since the last stable run (1 right after the first crash).
+    pub fn in_a_row(&self) -> u32 {
+        self.consecutive
+    }
+
     /// Forgets past restarts (an operator restarted the service).
     pub fn reset(&mut self) {
         self.recent_restarts_ns.clear();

@@ -64,6 +64,7 @@ impl Launcher {
         service: &ServiceConfig,
         generation: u32,
         restarts: u32,
+        standby: bool,
     ) -> Result<(Child, String), String> {
         if let Some(line) = self.config_source.refresh() {
             self.log.line("reckond", &line);
@@ -94,10 +95,14 @@ impl Launcher {
                 reckon_kit::realtime::LOCK_MEMORY_ENV,
                 if service.lock_memory { "1" } else { "0" },
             )
+            .env(
+                reckon_kit::standby::STANDBY_ENV,
+                if standby { "1" } else { "0" },
+            )
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
-        prepare_child(&mut command, service.scheduling().prepare());
+        prepare_child(&mut command, service.scheduling().prepare(), standby);
         let mut child = command
             .spawn()
             .map_err(|error| format!("cannot start {}: {error}", program.display()))?;
@@ -130,10 +135,17 @@ impl Launcher {
 /// Puts a child in its own process group, makes it die with the daemon and gives it its
 /// scheduling.
 #[allow(unsafe_code)]
-fn prepare_child(command: &mut Command, scheduling: crate::scheduling::Prepared) {
+fn prepare_child(command: &mut Command, scheduling: crate::scheduling::Prepared, standby: bool) {
     use std::os::unix::process::CommandExt;
     command.process_group(0);
     let daemon_pid = std::process::id() as i32;
+    // A standby starts with its promotion signal blocked (every thread inherits the mask), so
+    // that none of its threads dies of it before it waits for it (`reckon_kit::standby`).
+    let mask = if standby {
+        reckon_kit::standby::promote_set()
+    } else {
+        SigSet::empty()
+    };
     // SAFETY: the closure runs between fork and exec and calls only async-signal-safe
     // functions (prctl, getppid, sigprocmask, sched_setscheduler, setpriority,
     // sched_setaffinity, _exit); it allocates nothing.
@@ -144,10 +156,11 @@ fn prepare_child(command: &mut Command, scheduling: crate::scheduling::Prepared)
                 // The daemon died between fork and prctl.
                 libc::_exit(1);
             }
-            // The daemon blocks SIGCHLD for its signalfd; children start with nothing blocked.
+            // The daemon blocks SIGCHLD for its signalfd; children start with nothing blocked
+            // but a standby's promotion signal.
             let _ = nix::sys::signal::sigprocmask(
                 nix::sys::signal::SigmaskHow::SIG_SETMASK,
-                Some(&SigSet::empty()),
+                Some(&mask),
                 None,
             );
             scheduling.apply_to_self();

@@ -15,7 +15,7 @@ use nix::sys::signal::Signal;
 use nix::unistd::Pid;
 use reckon_ipc_types::{
     ControlRequest, ControlResponse, DaemonEvent, DaemonStatus, FixedText, Heartbeat,
-    WheelSpeedCommand, event_kind, log_level, registry,
+    WheelSpeedCommand, event_kind, heartbeat_state, log_level, registry,
 };
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber, monotonic_ns};
@@ -187,7 +187,8 @@ impl Supervisor {
                         service,
                         generation,
                         restarts,
-                    } => pending.push_back(self.spawn(service, generation, restarts)),
+                        standby,
+                    } => pending.push_back(self.spawn(service, generation, restarts, standby)),
                     Action::Reply { ok, message } => reply = Some((ok, message)),
                     action => self.perform(action, now),
                 }
@@ -196,11 +197,11 @@ impl Supervisor {
         reply
     }
 
-    fn spawn(&mut self, service: usize, generation: u32, restarts: u32) -> Input {
+    fn spawn(&mut self, service: usize, generation: u32, restarts: u32, standby: bool) -> Input {
         let config = &self.config.config.services[&self.names[service]];
         match self
             .launcher
-            .spawn(&self.names[service], config, generation, restarts)
+            .spawn(&self.names[service], config, generation, restarts, standby)
         {
             Ok((child, command_line)) => {
                 let pid = child.id();
@@ -210,12 +211,23 @@ impl Supervisor {
                     log_level::INFO,
                     Some(service),
                     (pid, 0, 0),
-                    &format!("started {command_line}"),
+                    &format!(
+                        "started {}{command_line}",
+                        if standby { "a standby: " } else { "" }
+                    ),
                 );
                 self.check_scheduling(service, pid);
-                Input::Spawned { service, pid }
+                Input::Spawned {
+                    service,
+                    generation,
+                    pid,
+                }
             }
-            Err(message) => Input::SpawnFailed { service, message },
+            Err(message) => Input::SpawnFailed {
+                service,
+                generation,
+                message,
+            },
         }
     }
 
@@ -439,13 +451,18 @@ impl Supervisor {
                     }
                     if id.has_event_from(&heartbeat_guard) {
                         let mut beats = Vec::new();
-                        if let Err(error) =
-                            heartbeats.drain(|beat| beats.push((beat.pid, beat.generation)))
-                        {
+                        if let Err(error) = heartbeats.drain(|beat| {
+                            let standby = beat.state == heartbeat_state::STANDBY;
+                            beats.push((beat.pid, beat.generation, standby));
+                        }) {
                             failure = Some(error);
                         }
-                        for (pid, generation) in beats {
-                            self.feed(Input::Heartbeat { pid, generation });
+                        for (pid, generation, standby) in beats {
+                            self.feed(Input::Heartbeat {
+                                pid,
+                                generation,
+                                standby,
+                            });
                         }
                     }
                     if id.has_event_from(&control_guard)
