@@ -78,6 +78,8 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let tick = waitset
         .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    // A standby waits here, its ports open, until it is promoted.
+    reckon_kit::standby::hold(&mut heartbeat)?;
     let mut failure: Option<anyhow::Error> = None;
     let mut last_stop: Option<StopReason> = None;
     let mut stale = false;

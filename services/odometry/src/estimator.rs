@@ -178,13 +178,17 @@ impl Estimator {
         }
     }
 
-    /// One sensor sample. `None` until a first sample set the baseline, or while the link is
-    /// not up.
+    /// One sensor sample. `None` until a first sample set the baseline, while the link is
+    /// not up, and for a sample not newer than the last one used (a frame that a promoted
+    /// standby finds queued but its predecessor, whose checkpoint it resumed, already counted).
     pub fn on_sensors(&mut self, sample: &Create2Sensors) -> Option<Estimates> {
         if sample.link_state != link_state::UP {
             return None;
         }
         let now = sample.header.acquired_ns;
+        if self.gates.is_some() && now <= self.last_sensor_ns {
+            return None;
+        }
         let Some(gates) = self.gates.as_mut() else {
             self.gates = Some([
                 WheelGate::new(sample.left_encoder_counts, now),
@@ -637,6 +641,24 @@ mod tests {
         };
         s.header.acquired_ns = t_ns;
         s
+    }
+
+    #[test]
+    fn a_frame_not_newer_than_the_last_one_used_is_ignored() {
+        let mut estimator = Estimator::default();
+        let frame = |i: u64| sensors((i * 7) as u16, (i * 7) as u16, i * 15_000_000, 200);
+        for i in 0..10 {
+            estimator.on_sensors(&frame(i));
+        }
+        let before_m = estimator.dead_reckoning.x_m;
+        // Frames that a promoted standby finds queued but its checkpoint already counted.
+        for i in [5, 9] {
+            assert!(estimator.on_sensors(&frame(i)).is_none());
+        }
+        assert_eq!(estimator.dead_reckoning.x_m, before_m);
+        assert!(estimator.on_sensors(&frame(10)).is_some());
+        let step_m = 7.0 * MM_PER_COUNT / 1000.0;
+        assert!((estimator.dead_reckoning.x_m - before_m - step_m).abs() < 1e-12);
     }
 
     #[test]

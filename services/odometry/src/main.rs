@@ -128,17 +128,6 @@ fn run(args: &Args) -> anyhow::Result<()> {
         online = config.online_calibration,
         "odometry calibration"
     );
-    let first_start = std::env::var("RECKON_RESTART").is_ok_and(|n| n == "0");
-    let (checkpoint, slot) = restore(
-        &path,
-        args.fresh || (args.fresh_on_first_start && first_start),
-        params,
-        prior,
-    );
-    let mut estimator = checkpoint.estimator;
-    // Mapped: each step's checkpoint is a memory copy, not a system call.
-    let mut file = CheckpointFile::open(&path, slot)?;
-
     let node = IpcNode::new(&prefix, "odometry")?;
     let sensors = TopicSubscriber::<Create2Sensors>::new(
         &node,
@@ -158,8 +147,6 @@ fn run(args: &Args) -> anyhow::Result<()> {
     )?;
     let mut dead_reckoning = TopicPublisher::<Pose>::new(&node, registry::DEAD_RECKONING)?;
     let mut fused = TopicPublisher::<Pose>::new(&node, registry::FUSED_POSE)?;
-    dead_reckoning.continue_sequence_at(checkpoint.next_dead_reckoning_sequence);
-    fused.continue_sequence_at(checkpoint.next_fused_sequence);
     let mut heartbeat = HeartbeatPublisher::new(&node, "odometry")?;
 
     let waitset = node.waitset()?;
@@ -172,6 +159,23 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let tick = waitset
         .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+
+    // A standby waits here, its ports open, until the active estimator is gone: the
+    // checkpoint is that one's until then. (A standby never starts at the origin.)
+    reckon_kit::standby::hold(&mut heartbeat)?;
+    let first_start = !reckon_kit::standby::is_standby()
+        && std::env::var("RECKON_RESTART").is_ok_and(|n| n == "0");
+    let (checkpoint, slot) = restore(
+        &path,
+        args.fresh || (args.fresh_on_first_start && first_start),
+        params,
+        prior,
+    );
+    let mut estimator = checkpoint.estimator;
+    // Mapped: each step's checkpoint is a memory copy, not a system call.
+    let mut file = CheckpointFile::open(&path, slot)?;
+    dead_reckoning.continue_sequence_at(checkpoint.next_dead_reckoning_sequence);
+    fused.continue_sequence_at(checkpoint.next_fused_sequence);
     let mut failure: Option<anyhow::Error> = None;
     let mut last_input_ns = 0u64;
 

@@ -22,7 +22,7 @@ use serialport::{ClearBuffer, SerialPort, TTYPort};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU32, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Barrier, Mutex};
 use std::time::Duration;
 
 /// Serial driver of the iRobot Create 2 (Open Interface over 115200 8N1).
@@ -76,6 +76,9 @@ struct Shared {
     /// The safe-stop latch as the command thread holds it, and the commands it ignored.
     latched: AtomicBool,
     ignored_latched: AtomicU32,
+    /// Both threads meet here twice: once every port is open, and once the process may use
+    /// the serial port (at once, or when promoted from a warm standby).
+    start: Barrier,
 }
 
 impl Shared {
@@ -127,6 +130,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         stop: AtomicBool::new(false),
         latched: AtomicBool::new(false),
         ignored_latched: AtomicU32::new(0),
+        start: Barrier::new(2),
     });
 
     let reader = {
@@ -174,6 +178,11 @@ fn run(args: Args) -> anyhow::Result<()> {
     let latch_guard = waitset
         .attach_notification(latch.listener())
         .map_err(|e| anyhow::anyhow!("attach latch: {e:?}"))?;
+    // Every port of both threads is open; a standby waits here until promoted, then the
+    // reader opens the serial port.
+    shared.start.wait();
+    reckon_kit::standby::hold(&mut heartbeat)?;
+    shared.start.wait();
     let mut failure: Option<anyhow::Error> = None;
 
     loop {
@@ -333,6 +342,8 @@ fn reader_thread(
         )?),
         InputFormat::Oi => None,
     };
+    shared.start.wait();
+    shared.start.wait();
     let mut sample = Create2Sensors::default();
     let mut backoff_ms = config.reconnect_initial_ms;
     let mut buffer = [0u8; 1024];
