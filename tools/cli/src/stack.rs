@@ -592,6 +592,7 @@ pub fn status_json(status: &DaemonStatus) -> serde_json::Value {
             "sched_policy": reckon_ipc_types::sched_policy::name(row.sched_policy),
             "sched_priority": row.sched_priority,
             "nice": row.nice,
+            "standby_pid": row.standby_pid,
         })).collect::<Vec<_>>(),
     })
 }
@@ -599,8 +600,8 @@ pub fn status_json(status: &DaemonStatus) -> serde_json::Value {
 /// The table of `reckon status`.
 pub fn print_status_table(status: &DaemonStatus) {
     println!(
-        "{:<20} {:<9} {:>7} {:>10} {:>8} {:>10} {:>12}  SCHED",
-        "SERVICE", "STATE", "PID", "UPTIME_S", "RESTARTS", "LAST_EXIT", "RESTART_MS"
+        "{:<20} {:<9} {:>7} {:>10} {:>8} {:>10} {:>12} {:>8}  SCHED",
+        "SERVICE", "STATE", "PID", "UPTIME_S", "RESTARTS", "LAST_EXIT", "RESTART_MS", "STANDBY"
     );
     for row in status.rows() {
         let last_exit = match (row.last_exit_signal, row.last_exit_code) {
@@ -613,8 +614,13 @@ pub fn print_status_table(status: &DaemonStatus) {
         } else {
             "-".into()
         };
+        let standby = if row.standby_pid > 0 {
+            row.standby_pid.to_string()
+        } else {
+            "-".into()
+        };
         println!(
-            "{:<20} {:<9} {:>7} {:>10.1} {:>8} {:>10} {:>12}  {}",
+            "{:<20} {:<9} {:>7} {:>10.1} {:>8} {:>10} {:>12} {:>8}  {}",
             row.name.as_str(),
             service_state::name(row.state),
             if row.pid > 0 {
@@ -626,6 +632,7 @@ pub fn print_status_table(status: &DaemonStatus) {
             row.restarts,
             last_exit,
             latency,
+            standby,
             sched_text(row)
         );
     }
