@@ -149,6 +149,130 @@ fn restarts_each_sigkilled_service_and_reports_its_restart_latency() {
     }
 }
 
+/// Waits up to 15 s for `service` to run with a ready standby; its status row.
+fn wait_standby(harness: &Harness, service: &str) -> serde_json::Value {
+    let mut row = None;
+    let ok = wait_until(Duration::from_secs(15), || {
+        row = harness.service_status(service);
+        row.as_ref()
+            .is_some_and(|r| r["state"] == "running" && r["standby_pid"].as_u64() > Some(0))
+    });
+    assert!(ok, "{service} has no ready standby: {row:?}");
+    row.unwrap()
+}
+
+fn pids(row: &serde_json::Value) -> (u32, u32) {
+    let pid = |key: &str| row[key].as_u64().unwrap_or(0) as u32;
+    (pid("pid"), pid("standby_pid"))
+}
+
+#[test]
+fn a_warm_standby_takes_over_a_killed_service_resumes_its_state_and_is_replaced() {
+    let harness = Harness::new("daemon_standby", Duration::from_secs(150));
+    let rest = whole_stack(&harness)
+        .replace(
+            "depends_on = [\"serial-driver\"]",
+            "depends_on = [\"serial-driver\"]\nstandby = true",
+        )
+        .replace(
+            "depends_on = [\"odometry\"]",
+            "depends_on = [\"odometry\"]\nstandby = true",
+        );
+    let config = stack_config(&harness, &format!("standby = true\n{rest}"));
+    start_daemon(&harness, &config);
+    let node = harness.node("standby-test");
+    let sensors = TopicSubscriber::<reckon_ipc_types::Create2Sensors>::new(
+        &node,
+        registry::CREATE2_SENSORS,
+        SubscriberOptions::LATEST,
+    )
+    .unwrap();
+    let fused = TopicSubscriber::<reckon_ipc_types::Pose>::new(
+        &node,
+        registry::FUSED_POSE,
+        SubscriberOptions::LATEST,
+    )
+    .unwrap();
+
+    for service in ["serial-driver", "odometry", "heading-controller"] {
+        let (pid, standby) = pids(&wait_standby(&harness, service));
+        assert!(pid_alive(standby), "{service}: its standby {standby} runs");
+        let mut last_pose = None;
+        assert!(wait_until(Duration::from_secs(10), || {
+            last_pose = fused.latest().unwrap().or(last_pose);
+            last_pose.is_some()
+        }));
+        let sequence_before = last_pose.unwrap().header.sequence;
+        let killed_at = reckon_kit::monotonic_ns();
+        harness.signal(pid, nix::sys::signal::Signal::SIGKILL);
+        let (replaced, row) = wait_replaced(&harness, service, pid);
+        assert!(replaced, "{service}: not replaced: {row:?}");
+        let row = row.unwrap();
+        assert_eq!(
+            pids(&row).0,
+            standby,
+            "{service}: the standby took over: {row}"
+        );
+        let latency_us = row["last_restart_latency_us"].as_u64().unwrap();
+        eprintln!(
+            "{service}: standby promoted, restart latency {:.2} ms",
+            latency_us as f64 / 1000.0
+        );
+        // The robot is read again (the promoted driver opened the port) and the pose goes on
+        // from the checkpoint: its sequence continues, it does not start again at 1.
+        let mut frame = None;
+        assert!(
+            wait_until(Duration::from_secs(10), || {
+                frame = sensors.latest().unwrap().or(frame);
+                frame.is_some_and(|f| {
+                    f.header.acquired_ns > killed_at
+                        && f.link_state == reckon_ipc_types::link_state::UP
+                })
+            }),
+            "{service}: no sensor frame after the takeover: {frame:?}"
+        );
+        let mut pose = None;
+        assert!(wait_until(Duration::from_secs(10), || {
+            pose = fused.latest().unwrap().or(pose);
+            pose.is_some_and(|p| p.header.acquired_ns > killed_at)
+        }));
+        assert!(
+            pose.unwrap().header.sequence > sequence_before,
+            "{service}: the pose sequence went from {sequence_before} to {:?}",
+            pose.map(|p| p.header.sequence)
+        );
+        // A new standby, another process.
+        let (now_pid, new_standby) = pids(&wait_standby(&harness, service));
+        assert_eq!(now_pid, standby);
+        assert!(new_standby != pid && new_standby != standby);
+    }
+
+    // A standby that dies is replaced; the service it stands by is not disturbed.
+    let (pid, standby) = pids(&wait_standby(&harness, "odometry"));
+    harness.signal(standby, nix::sys::signal::Signal::SIGKILL);
+    let mut row = None;
+    assert!(
+        wait_until(Duration::from_secs(15), || {
+            row = harness.service_status("odometry");
+            row.as_ref().is_some_and(|r| {
+                let (now, next) = pids(r);
+                next > 0 && next != standby && now == pid
+            })
+        }),
+        "no new standby, or the service was disturbed: {row:?}"
+    );
+    assert_eq!(row.unwrap()["restarts"], 1);
+
+    // Stopping the service stops its standby too.
+    let (_, standby) = pids(&wait_standby(&harness, "heading-controller"));
+    let (ok, out, err) = harness.reckon(&["stop", "heading-controller"]);
+    assert!(ok, "{out}{err}");
+    assert!(
+        wait_until(Duration::from_secs(10), || !pid_alive(standby)),
+        "the standby {standby} outlived its stopped service"
+    );
+}
+
 #[test]
 fn a_sigstopped_service_is_detected_by_its_heartbeat_and_restarted() {
     let harness = Harness::new("daemon_sigstop", Duration::from_secs(120));
