@@ -3,7 +3,6 @@
 //! setpoint expires, when the pose is stale (no pose for 100 ms) or invalid, and on SIGTERM.
 
 use clap::Parser;
-use iceoryx2::prelude::*;
 use reckon_heading_controller::mission::{Controller, StopReason};
 use reckon_ipc_types::{HeadingSetpoint, Pose, WheelSpeedCommand, heartbeat_state, registry};
 use reckon_kit::topic::SubscriberOptions;
@@ -75,13 +74,10 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let setpoint_guard = waitset
         .attach_notification(setpoints.listener())
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let tick = waitset
-        .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     // A standby waits here, its ports open, until it is promoted.
     reckon_kit::standby::hold(&mut heartbeat)?;
-    let mut failure: Option<anyhow::Error> = None;
     let mut last_stop: Option<StopReason> = None;
+    // No pose within --stale-pose-ms: stopped, and DEGRADED.
     let mut stale = false;
 
     let send = |wheels: &mut TopicPublisher<WheelSpeedCommand>, left: i16, right: i16| {
@@ -94,82 +90,67 @@ fn run(args: &Args) -> anyhow::Result<()> {
         };
         wheels.publish(command, now).map(|_| ())
     };
+    let health = |stale: &bool| {
+        if *stale {
+            heartbeat_state::DEGRADED
+        } else {
+            heartbeat_state::RUNNING
+        }
+    };
 
-    loop {
-        let result = waitset.wait_and_process_once(|id| {
-            if id.has_event_from(&setpoint_guard)
-                && let Err(error) = setpoints.drain(|setpoint| {
-                    if let Err(refusal) = controller.on_setpoint(setpoint) {
-                        // Every 100th after the first: a flood must not flood the log.
-                        if controller.refused_setpoints % 100 == 1 {
-                            tracing::warn!(
-                                "refused a setpoint ({refusal}); stopping ({} refused so far)",
-                                controller.refused_setpoints
-                            );
-                        }
+    reckon_kit::event_loop::run(&waitset, &mut heartbeat, &mut stale, health, |stale, id| {
+        if id.has_event_from(&setpoint_guard) {
+            setpoints.drain(|setpoint| {
+                if let Err(refusal) = controller.on_setpoint(setpoint) {
+                    // Every 100th after the first: a flood must not flood the log.
+                    if controller.refused_setpoints % 100 == 1 {
+                        tracing::warn!(
+                            "refused a setpoint ({refusal}); stopping ({} refused so far)",
+                            controller.refused_setpoints
+                        );
                     }
-                })
-            {
-                failure = Some(error);
-            }
-            if id.has_event_from(&pose_guard) {
-                stale = false;
-                let drained = poses.drain(|pose| {
-                    let now = reckon_kit::monotonic_ns();
-                    let (left, right) = match controller.on_pose(pose, now) {
-                        Ok(speeds) => {
-                            last_stop = None;
-                            speeds
-                        }
-                        Err(reason) => {
-                            if last_stop != Some(reason) {
-                                tracing::info!("stopping: {reason:?}");
-                                last_stop = Some(reason);
-                            }
-                            (0, 0)
-                        }
-                    };
-                    if let Err(error) = send(&mut wheels, left, right) {
-                        failure = Some(error);
+                }
+            })?;
+        }
+        if id.has_event_from(&pose_guard) {
+            *stale = false;
+            let mut failure = None;
+            poses.drain(|pose| {
+                let now = reckon_kit::monotonic_ns();
+                let (left, right) = match controller.on_pose(pose, now) {
+                    Ok(speeds) => {
+                        last_stop = None;
+                        speeds
                     }
-                });
-                if let Err(error) = drained {
-                    failure = Some(error);
-                }
-            }
-            if id.has_missed_deadline(&pose_guard) {
-                let reason = controller.on_stale_pose();
-                if !stale {
-                    tracing::warn!(
-                        "no pose for {} ms: commanding a stop ({reason:?})",
-                        args.stale_pose_ms
-                    );
-                    stale = true;
-                }
-                if let Err(error) = send(&mut wheels, 0, 0) {
-                    failure = Some(error);
-                }
-            }
-            if id.has_event_from(&tick) {
-                let state = if stale {
-                    heartbeat_state::DEGRADED
-                } else {
-                    heartbeat_state::RUNNING
+                    Err(reason) => {
+                        if last_stop != Some(reason) {
+                            tracing::info!("stopping: {reason:?}");
+                            last_stop = Some(reason);
+                        }
+                        (0, 0)
+                    }
                 };
-                heartbeat.beat_or_warn(state);
+                if let Err(error) = send(&mut wheels, left, right) {
+                    failure = Some(error);
+                }
+            })?;
+            failure.map_or(Ok(()), Err)?;
+        }
+        if id.has_missed_deadline(&pose_guard) {
+            let reason = controller.on_stale_pose();
+            if !*stale {
+                tracing::warn!(
+                    "no pose for {} ms: commanding a stop ({reason:?})",
+                    args.stale_pose_ms
+                );
+                *stale = true;
             }
-            CallbackProgression::Continue
-        });
-        if let Some(error) = failure.take() {
-            return Err(error);
+            send(&mut wheels, 0, 0)?;
         }
-        if !reckon_kit::node::keep_running(result)? {
-            break;
-        }
-    }
+        Ok(())
+    })?;
     // SIGTERM: the last word is a stop.
     send(&mut wheels, 0, 0)?;
-    let _ = heartbeat.beat(heartbeat_state::STOPPING);
     tracing::info!("stopped the robot; exiting");
     Ok(())
 }

@@ -19,6 +19,7 @@ pub mod build_info;
 pub mod cli;
 pub mod clock;
 pub mod config;
+pub mod event_loop;
 pub mod heartbeat;
 pub mod logging;
 pub mod mapped;

@@ -3,7 +3,6 @@
 
 use anyhow::Context;
 use clap::Parser;
-use iceoryx2::prelude::*;
 use reckon_ipc_types::registry::TopicVisitor;
 use reckon_ipc_types::{Sample, TOPICS, Topic, heartbeat_state};
 use reckon_kit::topic::{SubscriberOptions, TopicReader};
@@ -159,47 +158,35 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let batch = waitset
         .attach_interval(BATCH_PERIOD)
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let mut next_heartbeat_ns = 0u64;
     // History first: what publishers still hold from before this start.
     for subscriber in &subscribers {
         subscriber.drain_into(&mut recorder)?;
     }
-    let mut failure: Option<anyhow::Error> = None;
-    loop {
-        let result = waitset.wait_and_process_once(|id| {
-            if !id.has_event_from(&batch) {
-                return CallbackProgression::Continue;
-            }
-            for subscriber in &subscribers {
-                if let Err(error) = subscriber.drain_into(&mut recorder) {
-                    failure = Some(error);
+    let health = |recorder: &Recorder| {
+        if recorder.stats.write_errors > 0 {
+            heartbeat_state::DEGRADED
+        } else {
+            heartbeat_state::RUNNING
+        }
+    };
+    let ran = reckon_kit::event_loop::run(
+        &waitset,
+        &mut heartbeat,
+        &mut recorder,
+        health,
+        |recorder, id| {
+            if id.has_event_from(&batch) {
+                for subscriber in &subscribers {
+                    subscriber.drain_into(recorder)?;
                 }
+                recorder.tick(reckon_kit::monotonic_ns());
             }
-            let now = reckon_kit::monotonic_ns();
-            recorder.tick(now);
-            if now >= next_heartbeat_ns {
-                next_heartbeat_ns = now + reckon_kit::heartbeat::HEARTBEAT_PERIOD.as_nanos() as u64;
-                let state = if recorder.stats.write_errors > 0 {
-                    heartbeat_state::DEGRADED
-                } else {
-                    heartbeat_state::RUNNING
-                };
-                heartbeat.beat_or_warn(state);
-            }
-            CallbackProgression::Continue
-        });
-        if let Some(error) = failure.take() {
-            recorder.finish_file();
-            return Err(error);
-        }
-        match reckon_kit::node::keep_running(result) {
-            Ok(true) => {}
-            Ok(false) => break,
-            Err(error) => {
-                recorder.finish_file();
-                return Err(error);
-            }
-        }
+            Ok(())
+        },
+    );
+    if let Err(error) = ran {
+        recorder.finish_file();
+        return Err(error);
     }
     // Take what arrived during the stop, then finish the file.
     for subscriber in &subscribers {

@@ -4,7 +4,6 @@
 
 use anyhow::Context;
 use clap::Parser;
-use iceoryx2::prelude::*;
 use reckon_ipc_types::{Compass, Create2Sensors, Pose, heartbeat_state, registry};
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
@@ -156,10 +155,6 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let compass_guard = waitset
         .attach_notification(compass.listener())
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let tick = waitset
-        .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-
     // A standby waits here, its ports open, until the active estimator is gone: the
     // checkpoint is that one's until then. (A standby never starts at the origin.)
     reckon_kit::standby::hold(&mut heartbeat)?;
@@ -176,62 +171,54 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let mut file = CheckpointFile::open(&path, slot)?;
     dead_reckoning.continue_sequence_at(checkpoint.next_dead_reckoning_sequence);
     fused.continue_sequence_at(checkpoint.next_fused_sequence);
-    let mut failure: Option<anyhow::Error> = None;
+    // The time of the last sensor frame used, for the heartbeat: no input for 500 ms is
+    // DEGRADED.
     let mut last_input_ns = 0u64;
-
-    loop {
-        let result = waitset.wait_and_process_once(|id| {
-            if id.has_event_from(&compass_guard)
-                && let Err(error) = compass.drain(|sample| {
+    let health = |last_input_ns: &u64| {
+        if reckon_kit::monotonic_ns().saturating_sub(*last_input_ns) > 500_000_000 {
+            heartbeat_state::DEGRADED
+        } else {
+            heartbeat_state::RUNNING
+        }
+    };
+    reckon_kit::event_loop::run(
+        &waitset,
+        &mut heartbeat,
+        &mut last_input_ns,
+        health,
+        |last_input_ns, id| {
+            if id.has_event_from(&compass_guard) {
+                compass.drain(|sample| {
                     estimator.on_compass(sample);
-                })
-            {
-                failure = Some(error);
+                })?;
             }
-            if id.has_event_from(&sensors_guard) {
-                let drained = sensors.drain(|sample| {
-                    let Some(estimates) = estimator.on_sensors(sample) else {
-                        return;
-                    };
-                    last_input_ns = sample.header.acquired_ns;
-                    let acquired = sample.header.acquired_ns;
-                    // The fused pose first: the controller waits on it.
-                    if let Err(error) = fused
-                        .publish(estimates.fused, acquired)
-                        .and_then(|_| dead_reckoning.publish(estimates.dead_reckoning, acquired))
-                    {
-                        failure = Some(error);
-                        return;
-                    }
-                    file.store(&Checkpoint {
-                        estimator,
-                        next_dead_reckoning_sequence: dead_reckoning.next_sequence(),
-                        next_fused_sequence: fused.next_sequence(),
-                    });
-                });
-                if let Err(error) = drained {
-                    failure = Some(error);
-                }
+            if !id.has_event_from(&sensors_guard) {
+                return Ok(());
             }
-            if id.has_event_from(&tick) {
-                let stale = reckon_kit::monotonic_ns().saturating_sub(last_input_ns) > 500_000_000;
-                let state = if stale {
-                    heartbeat_state::DEGRADED
-                } else {
-                    heartbeat_state::RUNNING
+            let mut failure = None;
+            sensors.drain(|sample| {
+                let Some(estimates) = estimator.on_sensors(sample) else {
+                    return;
                 };
-                heartbeat.beat_or_warn(state);
-            }
-            CallbackProgression::Continue
-        });
-        if let Some(error) = failure.take() {
-            return Err(error);
-        }
-        if !reckon_kit::node::keep_running(result)? {
-            break;
-        }
-    }
-    let _ = heartbeat.beat(heartbeat_state::STOPPING);
+                *last_input_ns = sample.header.acquired_ns;
+                let acquired = sample.header.acquired_ns;
+                // The fused pose first: the controller waits on it.
+                if let Err(error) = fused
+                    .publish(estimates.fused, acquired)
+                    .and_then(|_| dead_reckoning.publish(estimates.dead_reckoning, acquired))
+                {
+                    failure = Some(error);
+                    return;
+                }
+                file.store(&Checkpoint {
+                    estimator,
+                    next_dead_reckoning_sequence: dead_reckoning.next_sequence(),
+                    next_fused_sequence: fused.next_sequence(),
+                });
+            })?;
+            failure.map_or(Ok(()), Err)
+        },
+    )?;
     if let Err(error) = file.sync() {
         tracing::warn!(
             "checkpoint {}: flushing at the stop: {error}",
