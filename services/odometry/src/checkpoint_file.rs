@@ -4,7 +4,9 @@
 //! short by SIGKILL costs one step, never the pose. Files of one slot (written before) are
 //! read too.
 
-use crate::estimator::{CHECKPOINT_BYTES, Checkpoint, CheckpointError};
+use crate::estimator::{
+    CHECKPOINT_BYTES, CalibrationPrior, Checkpoint, CheckpointError, Estimator,
+};
 use crate::{ekf::EkfParams, glitch::GlitchParams};
 
 /// Size of the two-slot file [bytes].
@@ -30,6 +32,59 @@ pub fn newest(
         [Ok(a), Err(_)] => Ok((a, 0)),
         [Err(_), Ok(b)] => Ok((b, 1)),
         [Err(error), Err(_)] => Err(error),
+    }
+}
+
+/// Where a start's state came from ([`load_or_origin`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Resumed {
+    /// From the newest valid slot, `slot`; `recalibrated` when the configured calibration
+    /// differed from the checkpoint's and was applied.
+    Checkpoint { slot: usize, recalibrated: bool },
+    /// At the origin: asked to start fresh.
+    Fresh,
+    /// At the origin: no checkpoint file yet.
+    NoFile,
+    /// At the origin: the file is there but no slot is valid, or it cannot be read (why).
+    Unusable(String),
+}
+
+/// The state to start from: the origin (with `prior`) when `fresh` or when `path` holds no
+/// valid checkpoint, else its newest valid checkpoint with the configured calibration
+/// applied; with the slot it came from (0 for the origin) and what happened, for the log.
+pub fn load_or_origin(
+    path: &std::path::Path,
+    fresh: bool,
+    params: EkfParams,
+    prior: CalibrationPrior,
+) -> (Checkpoint, usize, Resumed) {
+    let origin = Checkpoint {
+        estimator: Estimator::with_prior(GlitchParams::default(), params, prior),
+        next_dead_reckoning_sequence: 1,
+        next_fused_sequence: 1,
+    };
+    if fresh {
+        return (origin, 0, Resumed::Fresh);
+    }
+    let bytes = match std::fs::read(path) {
+        Ok(bytes) => bytes,
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
+            return (origin, 0, Resumed::NoFile);
+        }
+        Err(error) => {
+            return (
+                origin,
+                0,
+                Resumed::Unusable(format!("cannot read it: {error}")),
+            );
+        }
+    };
+    match newest(&bytes, GlitchParams::default(), params) {
+        Ok((mut checkpoint, slot)) => {
+            let recalibrated = checkpoint.estimator.reconfigure(prior);
+            (checkpoint, slot, Resumed::Checkpoint { slot, recalibrated })
+        }
+        Err(error) => (origin, 0, Resumed::Unusable(error.to_string())),
     }
 }
 
@@ -108,6 +163,48 @@ mod tests {
         let mut one = [0u8; CHECKPOINT_BYTES];
         checkpoint(9).write(&mut one);
         assert_eq!(read(&one).unwrap().0.next_fused_sequence, 9);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_start_resumes_the_newest_checkpoint_or_says_why_it_starts_at_the_origin() {
+        let dir = std::env::temp_dir().join(format!("reckon-ckpt-load-{}", std::process::id()));
+        reckon_kit::paths::ensure_private_dir(&dir, false).unwrap();
+        let path = dir.join("odometry.checkpoint");
+        let load = |fresh| {
+            load_or_origin(
+                &path,
+                fresh,
+                EkfParams::default(),
+                CalibrationPrior::default(),
+            )
+        };
+        let (origin, slot, why) = load(false);
+        assert_eq!(
+            (origin.next_fused_sequence, slot, why),
+            (1, 0, Resumed::NoFile)
+        );
+        std::fs::write(&path, b"not a checkpoint").unwrap();
+        let (origin, _, why) = load(false);
+        assert_eq!(origin.next_fused_sequence, 1);
+        assert!(matches!(why, Resumed::Unusable(_)), "{why:?}");
+        std::fs::remove_file(&path).unwrap();
+        let mut file = CheckpointFile::open(&path, 1).unwrap();
+        for sequence in 1..=3 {
+            file.store(&checkpoint(sequence));
+        }
+        drop(file);
+        let (resumed, slot, why) = load(false);
+        assert_eq!(resumed.next_fused_sequence, 3);
+        assert_eq!(
+            why,
+            Resumed::Checkpoint {
+                slot,
+                recalibrated: false
+            }
+        );
+        let (fresh, _, why) = load(true);
+        assert_eq!((fresh.next_fused_sequence, why), (1, Resumed::Fresh));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -7,10 +7,9 @@ use clap::Parser;
 use reckon_ipc_types::{Compass, Create2Sensors, Pose, heartbeat_state, registry};
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
-use reckon_odometry::checkpoint_file::{self, CheckpointFile};
+use reckon_odometry::checkpoint_file::{self, CheckpointFile, Resumed};
 use reckon_odometry::ekf::EkfParams;
 use reckon_odometry::estimator::{CalibrationPrior, Checkpoint, Estimator};
-use reckon_odometry::glitch::GlitchParams;
 use std::path::PathBuf;
 
 /// Odometry estimator: corrected dead reckoning, glitch rejection, EKF with the compass.
@@ -46,66 +45,40 @@ fn main() {
     reckon_kit::service::main(|args: Args| run(&args));
 }
 
-/// The checkpoint to resume from and the file slot it came from (0 when none).
+/// The checkpoint to resume from and the file slot it came from (0 when none), logged.
 fn restore(
-    path: &PathBuf,
+    path: &std::path::Path,
     fresh: bool,
     params: EkfParams,
     prior: CalibrationPrior,
 ) -> (Checkpoint, usize) {
-    let origin = Checkpoint {
-        estimator: Estimator::with_prior(GlitchParams::default(), params, prior),
-        next_dead_reckoning_sequence: 1,
-        next_fused_sequence: 1,
-    };
-    if fresh {
-        tracing::info!("starting at the origin (--fresh)");
-        return (origin, 0);
-    }
-    match std::fs::read(path) {
-        Ok(bytes) => match checkpoint_file::newest(&bytes, GlitchParams::default(), params) {
-            Ok((mut checkpoint, slot)) => {
-                if checkpoint.estimator.reconfigure(prior) {
-                    let c = prior.calibration;
-                    tracing::info!(
-                        diameter_ratio = c.diameter_ratio,
-                        wheelbase_scale = c.wheelbase_scale,
-                        "the configured calibration changed since the checkpoint: applying it"
-                    );
-                }
-                let dr = &checkpoint.estimator.dead_reckoning;
+    let (checkpoint, slot, resumed) = checkpoint_file::load_or_origin(path, fresh, params, prior);
+    let path = path.display();
+    match resumed {
+        Resumed::Checkpoint { recalibrated, .. } => {
+            if recalibrated {
+                let c = prior.calibration;
                 tracing::info!(
-                    x_m = dr.x_m,
-                    y_m = dr.y_m,
-                    odometer_m = dr.odometer_m,
-                    "resuming from checkpoint {}",
-                    path.display()
+                    diameter_ratio = c.diameter_ratio,
+                    wheelbase_scale = c.wheelbase_scale,
+                    "the configured calibration changed since the checkpoint: applying it"
                 );
-                (checkpoint, slot)
             }
-            Err(error) => {
-                tracing::warn!(
-                    "checkpoint {} unusable ({error}): starting at the origin",
-                    path.display()
-                );
-                (origin, 0)
-            }
-        },
-        Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
+            let dr = &checkpoint.estimator.dead_reckoning;
             tracing::info!(
-                "no checkpoint at {}: starting at the origin",
-                path.display()
+                x_m = dr.x_m,
+                y_m = dr.y_m,
+                odometer_m = dr.odometer_m,
+                "resuming from checkpoint {path}"
             );
-            (origin, 0)
         }
-        Err(error) => {
-            tracing::warn!(
-                "cannot read checkpoint {} ({error}): starting at the origin",
-                path.display()
-            );
-            (origin, 0)
+        Resumed::Fresh => tracing::info!("starting at the origin (--fresh)"),
+        Resumed::NoFile => tracing::info!("no checkpoint at {path}: starting at the origin"),
+        Resumed::Unusable(why) => {
+            tracing::warn!("checkpoint {path} unusable ({why}): starting at the origin")
         }
     }
+    (checkpoint, slot)
 }
 
 fn run(args: &Args) -> anyhow::Result<()> {
