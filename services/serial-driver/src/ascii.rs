@@ -167,6 +167,39 @@ pub fn parse_line(line: &str) -> Result<AsciiSample, SkipReason> {
     }
 }
 
+/// The seed paper's cumulative counters turned into the Create 2's 16-bit encoder registers
+/// (which wrap), so that the estimator reads both inputs alike: each line's change since the
+/// line before (the counters wrap at `modulus`) is added to the registers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Odometer {
+    modulus: u64,
+    last: Option<(i64, i64)>,
+    registers: (u16, u16),
+}
+
+impl Odometer {
+    /// Counters that wrap at `modulus` (0: they do not).
+    pub fn new(modulus: u64) -> Self {
+        Self {
+            modulus,
+            last: None,
+            registers: (0, 0),
+        }
+    }
+
+    /// The registers (left, right) after a line's counters; the first line only sets the base.
+    pub fn on_counts(&mut self, left_counts: i64, right_counts: i64) -> (u16, u16) {
+        if let Some((left_before, right_before)) = self.last {
+            let left = wrapped_delta(left_counts, left_before, self.modulus);
+            let right = wrapped_delta(right_counts, right_before, self.modulus);
+            self.registers.0 = self.registers.0.wrapping_add(left as u16);
+            self.registers.1 = self.registers.1.wrapping_add(right as u16);
+        }
+        self.last = Some((left_counts, right_counts));
+        self.registers
+    }
+}
+
 /// Difference of two readings of a counter that wraps at `modulus` (2^16, 2^32, or 0 = none).
 pub fn wrapped_delta(current: i64, previous: i64, modulus: u64) -> i64 {
     if modulus == 0 {
@@ -181,6 +214,25 @@ pub fn wrapped_delta(current: i64, previous: i64, modulus: u64) -> i64 {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn the_odometer_turns_wrapping_counters_into_wrapping_registers() {
+        let mut odometer = Odometer::new(1 << 16);
+        assert_eq!(
+            odometer.on_counts(65_530, 100),
+            (0, 0),
+            "the first line is the base"
+        );
+        // The left counter wraps forward by 10, the right one goes back by 3.
+        assert_eq!(odometer.on_counts(4, 97), (10, 65_533));
+        assert_eq!(odometer.on_counts(14, 97), (20, 65_533));
+        let mut unwrapped = Odometer::new(0);
+        unwrapped.on_counts(1_000_000, 0);
+        assert_eq!(
+            unwrapped.on_counts(1_070_000, -5),
+            (70_000u32 as u16, 65_531)
+        );
+    }
 
     #[test]
     fn parses_the_paper_format_and_variants() {

@@ -152,9 +152,75 @@ impl DriveArbiter {
     }
 }
 
+/// A change of the serial link's state ([`LinkMonitor`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkChange {
+    /// Good frames arrive (again).
+    Up,
+    /// No good frame within the timeout: the robot may have been reset or switched off.
+    Silent,
+}
+
+/// The serial link's health from the good frames that arrive: up at the first one, silent
+/// once after `timeout_ns` without one (the driver then asks for the stream again).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LinkMonitor {
+    timeout_ns: u64,
+    last_frame_ns: u64,
+    up: bool,
+    silent: bool,
+}
+
+impl LinkMonitor {
+    /// A link opened at `now_ns`: the timeout runs from there.
+    pub fn opened(timeout_ns: u64, now_ns: u64) -> Self {
+        Self {
+            timeout_ns,
+            last_frame_ns: now_ns,
+            up: false,
+            silent: false,
+        }
+    }
+
+    /// Good frames arrived at `now_ns`: [`LinkChange::Up`] when the link was not up.
+    pub fn on_frames(&mut self, now_ns: u64) -> Option<LinkChange> {
+        self.last_frame_ns = now_ns;
+        self.silent = false;
+        (!std::mem::replace(&mut self.up, true)).then_some(LinkChange::Up)
+    }
+
+    /// At `now_ns`: [`LinkChange::Silent`] once per silence longer than the timeout.
+    pub fn check(&mut self, now_ns: u64) -> Option<LinkChange> {
+        if self.silent || now_ns.saturating_sub(self.last_frame_ns) <= self.timeout_ns {
+            return None;
+        }
+        self.silent = true;
+        self.up = false;
+        Some(LinkChange::Silent)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_link_is_up_at_its_first_frame_and_silent_once_per_silence() {
+        let ms = 1_000_000;
+        let mut link = LinkMonitor::opened(500 * ms, 0);
+        assert_eq!(link.check(400 * ms), None);
+        assert_eq!(link.on_frames(450 * ms), Some(LinkChange::Up));
+        assert_eq!(link.on_frames(465 * ms), None);
+        assert_eq!(link.check(965 * ms), None);
+        assert_eq!(link.check(966 * ms), Some(LinkChange::Silent));
+        assert_eq!(link.check(5_000 * ms), None, "once per silence");
+        assert_eq!(link.on_frames(5_001 * ms), Some(LinkChange::Up));
+        // Never a frame: silent after the timeout from the opening.
+        assert_eq!(
+            LinkMonitor::opened(500 * ms, 0).check(501 * ms),
+            Some(LinkChange::Silent)
+        );
+    }
 
     fn command(left: i16, right: i16, valid_until_ns: u64) -> WheelSpeedCommand {
         WheelSpeedCommand {

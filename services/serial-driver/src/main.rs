@@ -15,8 +15,8 @@ use reckon_ipc_types::{
 };
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
-use reckon_serial_driver::ascii::{LineReader, wrapped_delta};
-use reckon_serial_driver::core::{DriveArbiter, DriveReason};
+use reckon_serial_driver::ascii::{LineReader, Odometer};
+use reckon_serial_driver::core::{DriveArbiter, DriveReason, LinkChange, LinkMonitor};
 use reckon_serial_driver::oi::{self, DRIVER_STREAM_IDS, StreamDecoder};
 use serialport::{ClearBuffer, SerialPort, TTYPort};
 use std::io::{Read, Write};
@@ -349,8 +349,8 @@ fn reader_thread(
     let mut buffer = [0u8; 1024];
     let mut decoder = StreamDecoder::expecting(DRIVER_STREAM_IDS);
     let mut lines = LineReader::new();
-    let mut ascii_counts: Option<(i64, i64)> = None;
-    let mut ascii_registers = (0u16, 0u16);
+    let mut odometer = Odometer::new(config.ascii_counter_modulus);
+    let full = config.mode == DriveMode::Full;
     let mut last_open_error = String::new();
 
     while !shared.stop.load(Ordering::Relaxed) {
@@ -372,19 +372,11 @@ fn reader_thread(
         };
         last_open_error.clear();
         backoff_ms = config.reconnect_initial_ms;
-        if config.input == InputFormat::Oi {
-            let mode = match config.mode {
-                DriveMode::Safe => oi::safe(),
-                DriveMode::Full => oi::full(),
-            };
-            let mut setup = Vec::with_capacity(32);
-            setup.extend_from_slice(oi::start().as_slice());
-            setup.extend_from_slice(mode.as_slice());
-            setup.extend_from_slice(oi::stream(DRIVER_STREAM_IDS).as_slice());
-            if let Err(error) = port.write_all(&setup) {
-                tracing::error!("writing the start-up commands: {error}");
-                continue;
-            }
+        if config.input == InputFormat::Oi
+            && let Err(error) = port.write_all(oi::startup(full).as_slice())
+        {
+            tracing::error!("writing the start-up commands: {error}");
+            continue;
         }
         match port.try_clone_native() {
             Ok(clone) => {
@@ -398,8 +390,10 @@ fn reader_thread(
         decoder.clear();
         lines.restart();
         shared.link.store(link_state::CONNECTING, Ordering::Relaxed);
-        let mut last_frame_ns = reckon_kit::monotonic_ns();
-        let mut silent_reported = false;
+        let mut link = LinkMonitor::opened(
+            config.link_timeout_ms * 1_000_000,
+            reckon_kit::monotonic_ns(),
+        );
 
         loop {
             if shared.stop.load(Ordering::Relaxed) {
@@ -429,26 +423,8 @@ fn reader_thread(
                             }
                         }),
                         InputFormat::Ascii => lines.push(&buffer[..count], |line| {
-                            let (left, right) = match ascii_counts {
-                                Some((pl, pr)) => (
-                                    wrapped_delta(
-                                        line.left_counts,
-                                        pl,
-                                        config.ascii_counter_modulus,
-                                    ),
-                                    wrapped_delta(
-                                        line.right_counts,
-                                        pr,
-                                        config.ascii_counter_modulus,
-                                    ),
-                                ),
-                                None => (0, 0),
-                            };
-                            ascii_counts = Some((line.left_counts, line.right_counts));
-                            ascii_registers.0 = ascii_registers.0.wrapping_add(left as u16);
-                            ascii_registers.1 = ascii_registers.1.wrapping_add(right as u16);
-                            sample.left_encoder_counts = ascii_registers.0;
-                            sample.right_encoder_counts = ascii_registers.1;
+                            (sample.left_encoder_counts, sample.right_encoder_counts) =
+                                odometer.on_counts(line.left_counts, line.right_counts);
                             sample.link_state = link_state::UP;
                             if ready_count < READY_CAPACITY {
                                 ready[ready_count] = sample;
@@ -476,12 +452,9 @@ fn reader_thread(
                             shared.ignored_latched.load(Ordering::Relaxed);
                         sensors.publish(*frame, acquired_ns)?;
                     }
-                    if ready_count > 0 {
-                        last_frame_ns = acquired_ns;
-                        silent_reported = false;
-                        if shared.link.swap(link_state::UP, Ordering::Relaxed) != link_state::UP {
-                            tracing::info!("link up: frames arriving");
-                        }
+                    if ready_count > 0 && link.on_frames(acquired_ns) == Some(LinkChange::Up) {
+                        shared.link.store(link_state::UP, Ordering::Relaxed);
+                        tracing::info!("link up: frames arriving");
                     }
                 }
                 Err(error) if error.kind() == std::io::ErrorKind::TimedOut => {}
@@ -498,24 +471,14 @@ fn reader_thread(
                 }
             }
             let now = reckon_kit::monotonic_ns();
-            if now.saturating_sub(last_frame_ns) > config.link_timeout_ms * 1_000_000
-                && !silent_reported
-            {
+            if link.check(now) == Some(LinkChange::Silent) {
                 tracing::warn!("no good frame for {} ms", config.link_timeout_ms);
                 shared.link.store(link_state::SILENT, Ordering::Relaxed);
                 sample.link_state = link_state::SILENT;
                 sensors.publish(sample, now)?;
-                silent_reported = true;
                 // The robot may have been reset or switched off: ask again.
                 if config.input == InputFormat::Oi {
-                    let mode = if config.mode == DriveMode::Full {
-                        oi::full()
-                    } else {
-                        oi::safe()
-                    };
-                    shared.write(oi::start().as_slice());
-                    shared.write(mode.as_slice());
-                    shared.write(oi::stream(DRIVER_STREAM_IDS).as_slice());
+                    shared.write(oi::startup(full).as_slice());
                 }
             }
         }

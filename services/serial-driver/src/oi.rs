@@ -177,6 +177,21 @@ pub fn drive_direct(left_mm_s: i16, right_mm_s: i16) -> CommandBytes {
     CommandBytes::new(&[opcode::DRIVE_DIRECT, r[0], r[1], l[0], l[1]])
 }
 
+/// What the driver sends on every (re)connect: Start, then Safe (or Full when `full`), then
+/// the Stream of [`DRIVER_STREAM_IDS`]: one write.
+pub fn startup(full: bool) -> CommandBytes {
+    let mut bytes = start();
+    let mode = if full { self::full() } else { safe() };
+    for &byte in mode
+        .as_slice()
+        .iter()
+        .chain(stream(DRIVER_STREAM_IDS).as_slice())
+    {
+        bytes.push(byte);
+    }
+    bytes
+}
+
 /// `148` Stream of `ids` (at most 63).
 pub fn stream(ids: &[u8]) -> CommandBytes {
     list_command(opcode::STREAM, ids)

@@ -237,3 +237,13 @@ proptest! {
         prop_assert_eq!(a, b);
     }
 }
+
+#[test]
+fn the_startup_is_start_then_the_mode_then_the_driver_stream() {
+    let ids = DRIVER_STREAM_IDS;
+    let mut expected = vec![128, 131, 148, ids.len() as u8];
+    expected.extend_from_slice(ids);
+    assert_eq!(startup(false).as_slice(), expected.as_slice());
+    expected[1] = 132;
+    assert_eq!(startup(true).as_slice(), expected.as_slice());
+}
