@@ -106,10 +106,23 @@ fn echo_without_a_publisher_says_so() {
     );
     assert!(harness.shm_files().is_empty(), "{:?}", harness.shm_files());
     // A stack without the topic's publisher.
-    let _stack = harness.node("stack");
+    let stack = harness.node("stack");
     let stderr = echo(&harness);
     assert!(
         stderr.contains("no publisher on odometry/fused"),
+        "{stderr}"
+    );
+    // The topic made by something else with another payload: said as such, not "no publisher".
+    let name = iceoryx2::prelude::ServiceName::new("odometry/fused").unwrap();
+    let _foreign = stack
+        .node
+        .service_builder(&name)
+        .publish_subscribe::<u64>()
+        .open_or_create()
+        .unwrap();
+    let stderr = echo(&harness);
+    assert!(
+        stderr.contains("topic odometry/fused (service): it exists with another type"),
         "{stderr}"
     );
 }

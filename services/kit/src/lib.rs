@@ -24,6 +24,7 @@ pub mod heartbeat;
 pub mod logging;
 pub mod mapped;
 pub mod node;
+pub mod open_error;
 pub mod paths;
 pub mod procfs;
 pub mod rate;

@@ -4,6 +4,7 @@
 //! publisher sends, then notifies; the subscriber's listener wakes the WaitSet. Safe overflow
 //! is on everywhere: a slow or dead subscriber never blocks a publisher.
 
+use crate::open_error::{Classify, OpenFailure, TopicOpenError};
 use crate::{Ipc, IpcNode};
 use anyhow::{Context, anyhow};
 use iceoryx2::port::listener::Listener;
@@ -45,33 +46,43 @@ pub enum Access {
     OpenOnly,
 }
 
-/// Retries a transient iceoryx2 failure (concurrent cleanup of a dead node can make an open
-/// fail for a moment, see docs/design-notes.md, "Sources").
-fn with_retries<R, E: core::fmt::Debug>(
-    what: &str,
-    mut attempt: impl FnMut() -> Result<R, E>,
+/// An iceoryx2 failure, classified, with its text.
+type Failure = (OpenFailure, String);
+
+fn classified<E: Classify>(error: E) -> Failure {
+    (error.class(), format!("{error:?}"))
+}
+
+/// Opens `part` of `topic`, retrying a transient iceoryx2 failure (concurrent cleanup of a
+/// dead node can make an open fail for a moment, see docs/design-notes.md, "Sources"); a
+/// failure is a [`TopicOpenError`].
+fn with_retries<R>(
+    topic: &'static Topic,
+    part: &'static str,
+    mut attempt: impl FnMut() -> Result<R, Failure>,
 ) -> anyhow::Result<R> {
-    let mut last = None;
-    for round in 0..20 {
-        match attempt() {
+    let mut round = 0;
+    loop {
+        let (failure, detail) = match attempt() {
             Ok(value) => return Ok(value),
-            Err(error) => {
-                let text = format!("{error:?}");
-                let transient = text.contains("Corrupted")
-                    || text.contains("MarkedForDestruction")
-                    || text.contains("InternalFailure")
-                    || text.contains("HangsInCreation")
-                    || text.contains("IsBeingCreatedByAnotherInstance");
-                if !transient {
-                    return Err(anyhow!("{what}: {text}"));
-                }
-                tracing::debug!("{what}: transient failure {text}, retrying");
-                last = Some(text);
-                std::thread::sleep(Duration::from_millis(5 + 5 * round));
+            Err(failure) => failure,
+        };
+        if failure != OpenFailure::Transient || round == 19 {
+            return Err(TopicOpenError {
+                topic: topic.name,
+                part,
+                failure,
+                detail,
             }
+            .into());
         }
+        tracing::debug!(
+            "topic {} ({part}): transient failure {detail}, retrying",
+            topic.name
+        );
+        std::thread::sleep(Duration::from_millis(5 + 5 * round));
+        round += 1;
     }
-    Err(anyhow!("{what}: {}", last.unwrap_or_default()))
 }
 
 /// Opens (or creates) the pub-sub service of `topic`.
@@ -81,7 +92,7 @@ pub fn pubsub_service<T: Sample>(
     access: Access,
 ) -> anyhow::Result<PubSubFactory<T>> {
     let name = service_name(topic)?;
-    with_retries(&format!("topic {}", topic.name), || {
+    with_retries(topic, "service", || {
         let builder = node
             .node
             .service_builder(&name)
@@ -94,8 +105,8 @@ pub fn pubsub_service<T: Sample>(
             .max_subscribers(MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES);
         match access {
-            Access::OpenOrCreate => builder.open_or_create().map_err(|e| format!("{e:?}")),
-            Access::OpenOnly => builder.open().map_err(|e| format!("{e:?}")),
+            Access::OpenOrCreate => builder.open_or_create().map_err(classified),
+            Access::OpenOnly => builder.open().map_err(classified),
         }
     })
 }
@@ -107,7 +118,7 @@ pub fn event_service(
     access: Access,
 ) -> anyhow::Result<event::PortFactory<Ipc>> {
     let name = service_name(topic)?;
-    with_retries(&format!("event of topic {}", topic.name), || {
+    with_retries(topic, "event service", || {
         let builder = node
             .node
             .service_builder(&name)
@@ -116,8 +127,8 @@ pub fn event_service(
             .max_listeners(MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES);
         match access {
-            Access::OpenOrCreate => builder.open_or_create().map_err(|e| format!("{e:?}")),
-            Access::OpenOnly => builder.open().map_err(|e| format!("{e:?}")),
+            Access::OpenOrCreate => builder.open_or_create().map_err(classified),
+            Access::OpenOnly => builder.open().map_err(classified),
         }
     })
 }
@@ -147,11 +158,15 @@ impl<T: Sample> TopicPublisher<T> {
         assert_topic_type::<T>(topic)?;
         let pubsub = pubsub_service::<T>(node, topic, Access::OpenOrCreate)?;
         let event = event_service(node, topic, Access::OpenOrCreate)?;
-        let publisher = with_retries(&format!("publisher of {}", topic.name), || {
-            pubsub.publisher_builder().max_loaned_samples(2).create()
+        let publisher = with_retries(topic, "publisher", || {
+            pubsub
+                .publisher_builder()
+                .max_loaned_samples(2)
+                .create()
+                .map_err(classified)
         })?;
-        let notifier = with_retries(&format!("notifier of {}", topic.name), || {
-            event.notifier_builder().create()
+        let notifier = with_retries(topic, "notifier", || {
+            event.notifier_builder().create().map_err(classified)
         })?;
         Ok(Self {
             topic,
@@ -322,6 +337,14 @@ impl<T: Sample> Watcher<T> {
             Watcher::Woken(subscriber) => subscriber.drain(on_sample),
         }
     }
+
+    /// [`Watcher::drain`], with each sample's origin (see [`TopicReader::drain_with_origin`]).
+    pub fn drain_with_origin(&self, on_sample: impl FnMut(&T, u64)) -> anyhow::Result<usize> {
+        match self {
+            Watcher::Polled(reader) => reader.drain_with_origin(on_sample),
+            Watcher::Woken(subscriber) => subscriber.drain_with_origin(on_sample),
+        }
+    }
 }
 
 /// Receives samples of one topic without waking on them: for a process that drains its
@@ -369,12 +392,13 @@ impl<T: Sample> TopicReader<T> {
         assert_topic_type::<T>(topic)?;
         let pubsub = pubsub_service::<T>(node, topic, access)?;
         let buffer_size = options.buffer_size.clamp(1, max_buffer_size(topic));
-        let subscriber = with_retries(&format!("subscriber of {}", topic.name), || {
+        let subscriber = with_retries(topic, "subscriber", || {
             pubsub
                 .subscriber_builder()
                 .buffer_size(buffer_size)
                 .history_request(options.history.min(topic.history_depth))
                 .create()
+                .map_err(classified)
         })?;
         Ok(Self {
             topic,
@@ -471,8 +495,8 @@ impl<T: Sample> TopicSubscriber<T> {
     ) -> anyhow::Result<Self> {
         let reader = TopicReader::with_access(node, topic, options, access)?;
         let event = event_service(node, topic, access)?;
-        let listener = with_retries(&format!("listener of {}", topic.name), || {
-            event.listener_builder().create()
+        let listener = with_retries(topic, "listener", || {
+            event.listener_builder().create().map_err(classified)
         })?;
         Ok(Self {
             reader,

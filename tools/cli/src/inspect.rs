@@ -4,6 +4,7 @@ use anyhow::{Context, anyhow, bail};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
 use reckon_ipc_types::registry::{self, TopicVisitor};
+use reckon_ipc_types::sequence::SequenceGaps;
 use reckon_ipc_types::{Sample, TOPICS, Topic};
 use reckon_kit::cli::f64_in;
 use reckon_kit::topic::{Access, SubscriberOptions, Watcher, pubsub_service};
@@ -160,16 +161,10 @@ impl TopicVisitor for Echo<'_> {
         let subscriber = loop {
             match Watcher::<T>::open_existing(self.node, topic, options, self.args.wake) {
                 Ok(subscriber) => break subscriber,
-                Err(_) if Instant::now() < appear_by => {
+                Err(error) if not_found(&error) && Instant::now() < appear_by => {
                     std::thread::sleep(Duration::from_millis(20))
                 }
-                Err(_) => {
-                    return Err(anyhow!(
-                        "no publisher on {}: the topic does not exist under prefix {:?} (is the stack running?)",
-                        topic.name,
-                        self.node.prefix.as_str()
-                    ));
-                }
+                Err(error) => return Err(open_failure(error, topic, self.node)),
             }
         };
         let waitset = reckon_kit::node::waitset()?;
@@ -453,13 +448,7 @@ impl TopicVisitor for Hz<'_> {
             },
             self.args.wake,
         )
-        .map_err(|_| {
-            anyhow!(
-                "no publisher on {}: the topic does not exist under prefix {:?}",
-                topic.name,
-                self.node.prefix.as_str()
-            )
-        })?;
+        .map_err(|error| open_failure(error, topic, self.node))?;
         // Periods come from the publishers' stamps, so a reader drained on a timer measures
         // them as well as one woken per sample.
         let waitset = reckon_kit::node::waitset()?;
@@ -480,8 +469,8 @@ impl TopicVisitor for Hz<'_> {
             ),
         };
         let mut stamps: Vec<u64> = Vec::new();
-        let mut last_sequence: Option<u64> = None;
-        let mut gaps = 0u64;
+        // Gaps by sequence, per publisher (a restarted publisher is another stream).
+        let mut streams: std::collections::HashMap<u64, SequenceGaps> = Default::default();
         let end = Instant::now() + window;
         while Instant::now() < end {
             let left = end.saturating_duration_since(Instant::now());
@@ -490,17 +479,13 @@ impl TopicVisitor for Hz<'_> {
             if !reckon_kit::node::keep_running(result)? {
                 break;
             }
-            subscriber.drain(|sample| {
+            subscriber.drain_with_origin(|sample, origin| {
                 let header = sample.header();
                 stamps.push(header.published_ns);
-                // A sequence that goes back is a restarted (or another) publisher, not a gap.
-                if let Some(previous) = last_sequence.replace(header.sequence)
-                    && header.sequence > previous + 1
-                {
-                    gaps += header.sequence - previous - 1;
-                }
+                streams.entry(origin).or_default().observe(header.sequence);
             })?;
         }
+        let gaps: u64 = streams.values().map(SequenceGaps::missing).sum();
         if stamps.len() < 2 {
             bail!(
                 "{} samples on {} in {:.1} s: too few to measure a rate",
@@ -527,14 +512,15 @@ impl TopicVisitor for Hz<'_> {
             );
         } else {
             println!(
-                "{}: {rate:.2} Hz over {} samples (nominal {}), period min {min:.2} ms max {max:.2} ms, jitter (sd) {jitter:.2} ms, {gaps} missing by sequence",
+                "{}: {rate:.2} Hz over {} samples (nominal {}), period min {min:.2} ms max {max:.2} ms, jitter (sd) {jitter:.2} ms, {} missing by sequence",
                 topic.name,
                 stamps.len(),
                 if topic.rate_hz > 0.0 {
                     format!("{:.1} Hz", topic.rate_hz)
                 } else {
                     "on demand".into()
-                }
+                },
+                gaps
             );
         }
         Ok(())
@@ -556,4 +542,27 @@ pub fn hz(prefix: &Prefix, args: &HzArgs) -> anyhow::Result<()> {
     }
     let node = tool_node(prefix, "hz")?;
     registry::visit(topic, Hz { node: &node, args })
+}
+
+/// True when `error` is a topic that does not exist (yet).
+fn not_found(error: &anyhow::Error) -> bool {
+    reckon_kit::open_error::topic_open_error(error)
+        .is_some_and(|e| e.failure == reckon_kit::open_error::OpenFailure::NotFound)
+}
+
+/// What a tool says when it cannot open `topic`: "no publisher" only when that is the cause.
+fn open_failure(
+    error: anyhow::Error,
+    topic: &reckon_ipc_types::Topic,
+    node: &reckon_kit::IpcNode,
+) -> anyhow::Error {
+    if not_found(&error) {
+        anyhow!(
+            "no publisher on {}: the topic does not exist under prefix {:?} (is the stack running?)",
+            topic.name,
+            node.prefix.as_str()
+        )
+    } else {
+        error
+    }
 }
