@@ -11,6 +11,7 @@ pub mod layout;
 pub mod registry;
 pub mod samples;
 pub mod schema;
+pub mod sequence;
 pub mod text;
 
 pub use layout::{Field, Layout};

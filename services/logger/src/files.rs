@@ -750,7 +750,7 @@ pub fn info(path: &Path) -> anyhow::Result<FileInfo> {
         path: path.display().to_string(),
         ..FileInfo::default()
     };
-    let mut last: HashMap<(String, u64), u64> = HashMap::new();
+    let mut last: HashMap<(String, u64), reckon_ipc_types::sequence::SequenceGaps> = HashMap::new();
     let finished = for_each_message(path, |message| {
         result.messages += 1;
         let entry = result
@@ -775,13 +775,8 @@ pub fn info(path: &Path) -> anyhow::Result<FileInfo> {
                     topic.name.to_string(),
                     stream_key(topic, &message.channel, payload),
                 );
-                if let Some(previous) = last.insert(key, header.sequence)
-                    && header.sequence > previous.saturating_add(1)
-                {
-                    entry.gap_samples = entry
-                        .gap_samples
-                        .saturating_add(header.sequence - previous - 1);
-                }
+                let skipped = last.entry(key).or_default().observe(header.sequence);
+                entry.gap_samples = entry.gap_samples.saturating_add(skipped);
             }
         }
     })?;

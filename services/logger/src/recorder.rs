@@ -132,12 +132,9 @@ impl Recorder {
             self.stats.skipped += 1;
             return;
         }
-        let gap = match self.last.get(&(topic.name, key)) {
-            Some((previous, _)) if header.sequence > previous + 1 => {
-                Some((*previous, header.sequence))
-            }
-            _ => None,
-        };
+        let gap = self.last.get(&(topic.name, key)).and_then(|(previous, _)| {
+            reckon_ipc_types::sequence::missing_between(*previous, header.sequence)
+        });
         if !self.ensure_file(now_ns) {
             // Counted (and recorded) as a gap when a file can be written again.
             return;
@@ -148,14 +145,12 @@ impl Recorder {
             return;
         };
         let mut result = file.write_sample(topic, payload, header, origin, &mut self.buffer);
-        if let Some((previous, next)) = gap {
-            let missing = next - previous - 1;
+        if let Some((first, last)) = gap {
+            let missing = last - first + 1;
             self.stats.lost += missing;
             let message = format!(
-                "data loss: {missing} samples of {} missing (sequence {} to {})",
-                topic.name,
-                previous + 1,
-                next - 1
+                "data loss: {missing} samples of {} missing (sequence {first} to {last})",
+                topic.name
             );
             tracing::error!("{message}");
             cdr::log(

@@ -204,16 +204,11 @@ impl Session {
         let mut samples = Vec::with_capacity(8192);
         // The baseline: the newest sample before the robot moves.
         let _ = self.sensors.drain(|_| {});
-        let mut lost = 0u64;
-        let mut last_sequence = 0u64;
+        let mut gaps = reckon_ipc_types::sequence::SequenceGaps::default();
         let mut collect = |sensors: &TopicReader<Create2Sensors>,
                            samples: &mut Vec<Create2Sensors>| {
             sensors.drain(|sample| {
-                let sequence = sample.header.sequence;
-                if last_sequence != 0 && sequence > last_sequence + 1 {
-                    lost += sequence - last_sequence - 1;
-                }
-                last_sequence = sequence;
+                gaps.observe(sample.header.sequence);
                 samples.push(*sample);
             })
         };
@@ -272,7 +267,7 @@ impl Session {
             truth,
             odometry: (pose2(&start_dr), pose2(&end_dr)),
             samples,
-            lost,
+            lost: gaps.missing(),
         })
     }
 }

@@ -384,8 +384,7 @@ pub struct Hz<'a> {
 #[derive(Default)]
 struct Arrivals {
     received_ns: Vec<u64>,
-    last_sequence: Option<u64>,
-    skipped: u64,
+    gaps: reckon_ipc_types::sequence::SequenceGaps,
 }
 
 impl TopicVisitor for Hz<'_> {
@@ -397,12 +396,7 @@ impl TopicVisitor for Hz<'_> {
         while let Some((id, value)) = remote.next::<T>(end)? {
             let arrivals = robots.entry(id).or_default();
             arrivals.received_ns.push(reckon_kit::monotonic_ns());
-            let sequence = value.header().sequence;
-            if let Some(previous) = arrivals.last_sequence.replace(sequence)
-                && sequence > previous + 1
-            {
-                arrivals.skipped += sequence - previous - 1;
-            }
+            arrivals.gaps.observe(value.header().sequence);
         }
         if robots.is_empty() {
             bail!(
@@ -426,14 +420,14 @@ impl TopicVisitor for Hz<'_> {
             if self.json {
                 println!(
                     "{}",
-                    serde_json::json!({"robot": id, "topic": topic.name, "samples": stamps.len(), "rate_hz": rate, "skipped_by_sequence": arrivals.skipped})
+                    serde_json::json!({"robot": id, "topic": topic.name, "samples": stamps.len(), "rate_hz": rate, "skipped_by_sequence": arrivals.gaps.missing()})
                 );
             } else {
                 println!(
                     "{id} {}: {rate:.2} Hz at this station over {} samples; {} not received by sequence (the bridge's rate limit skips some by design)",
                     topic.name,
                     stamps.len(),
-                    arrivals.skipped
+                    arrivals.gaps.missing()
                 );
             }
         }

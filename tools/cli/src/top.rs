@@ -8,6 +8,7 @@ use ratatui::style::{Modifier, Style};
 use ratatui::widgets::{Block, Borders, Paragraph, Row, Table};
 use reckon_ipc_types::constants::wrap_angle;
 use reckon_ipc_types::registry::{self, Sample, TOPICS, Topic, TopicVisitor};
+use reckon_ipc_types::sequence::SequenceGaps;
 use reckon_ipc_types::{Compass, Create2Sensors, DaemonStatus, Pose, link_state, service_state};
 use reckon_kit::topic::TopicReader;
 use reckon_kit::topic::{Access, SubscriberOptions, pubsub_service};
@@ -49,25 +50,19 @@ impl TopicVisitor for Watch<'_> {
         };
         let subscriber = TopicReader::<T>::open_existing(self.0, topic, options).ok()?;
         let service = pubsub_service::<T>(self.0, topic, Access::OpenOnly).ok()?;
-        let mut last_sequence: HashMap<u64, u64> = HashMap::new();
+        // Gaps by sequence, per publisher (a restarted or standby publisher is another stream).
+        let mut streams: HashMap<u64, SequenceGaps> = HashMap::new();
         Some(Box::new(move |stats| {
             use iceoryx2::service::port_factory::PortFactory;
             stats.publishers = service.dynamic_config().number_of_publishers();
-            let single_stream = stats.publishers <= 1;
-            let drained = subscriber.drain(|sample| {
+            if streams.len() > 64 {
+                streams.clear();
+            }
+            let drained = subscriber.drain_with_origin(|sample, origin| {
                 let header = sample.header();
                 stats.received += 1;
                 stats.last_published_ns = stats.last_published_ns.max(header.published_ns);
-                // Gaps by sequence: meaningful for a topic with one publisher stream.
-                if single_stream {
-                    if let Some(previous) = last_sequence.insert(0, header.sequence)
-                        && header.sequence > previous + 1
-                    {
-                        stats.gaps += header.sequence - previous - 1;
-                    }
-                } else {
-                    last_sequence.clear();
-                }
+                stats.gaps += streams.entry(origin).or_default().observe(header.sequence);
             });
             drained.is_ok()
         }))
