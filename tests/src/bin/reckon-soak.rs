@@ -184,6 +184,8 @@ fn main() -> anyhow::Result<()> {
     let mut longest_stop_ns = 0u64;
     let mut worst_restart_us = 0u64;
     let mut restarts = 0u64;
+    // Service → its restart latencies [ms].
+    let mut restart_ms: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     let mut failed_events = 0u64;
     // Service → RSS samples [KiB] with the time they were taken [s].
     let mut rss: BTreeMap<String, Vec<(f64, u64)>> = BTreeMap::new();
@@ -240,6 +242,10 @@ fn main() -> anyhow::Result<()> {
             event_kind::READY if e.value > 0 => {
                 restarts += 1;
                 worst_restart_us = worst_restart_us.max(e.value);
+                restart_ms
+                    .entry(e.service.as_str().to_string())
+                    .or_default()
+                    .push(e.value as f64 / 1000.0);
             }
             event_kind::FAILED => failed_events += 1,
             _ => {}
@@ -363,6 +369,21 @@ fn main() -> anyhow::Result<()> {
     report.push_str("| fault | injected |\n|---|---|\n");
     for (kind, n) in &injected {
         report.push_str(&format!("| {kind} | {n} |\n"));
+    }
+    report.push_str(
+        "\nRestart latency by service (crash detected → ready, from the daemon's READY events):\n\n\
+         | service | restarts | median | p99 | worst |\n|---|---|---|---|---|\n",
+    );
+    for (service, latencies) in &mut restart_ms {
+        latencies.sort_by(f64::total_cmp);
+        let at = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];
+        report.push_str(&format!(
+            "| {service} | {} | {:.1} ms | {:.1} ms | {:.1} ms |\n",
+            latencies.len(),
+            at(0.5),
+            at(0.99),
+            at(1.0)
+        ));
     }
     report.push_str(
         "\nMemory (RSS, KiB; median of the first and of the last 5 minutes, of whichever process\n\
