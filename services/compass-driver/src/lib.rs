@@ -3,8 +3,9 @@
 //! The HMC5883L magnetometer: [`hmc5883l`] (the driver, generic over embedded-hal 1.0 `I2c`),
 //! [`sim_bus`] (I2C transactions over a Unix socket to the simulator), [`heading`] (calibration,
 //! declination, ENU yaw), [`fit`] (hard- and soft-iron calibration from a spin) and [`config`]
-//! (the `[compass]` table).
+//! (the `[compass]` table), [`acquisition`] (when to connect, poll and give up on the device).
 
+pub mod acquisition;
 pub mod config;
 pub mod fit;
 pub mod heading;

@@ -4,6 +4,7 @@
 
 use clap::Parser;
 use embedded_hal::i2c::I2c;
+use reckon_compass_driver::acquisition::{Acquisition, Dropped, Due, RETRY_MAX_MS};
 use reckon_compass_driver::config::{self, Settings};
 use reckon_compass_driver::heading::compass_sample;
 use reckon_compass_driver::hmc5883l::{DriverError, Hmc5883l};
@@ -55,15 +56,6 @@ fn main() {
     });
 }
 
-/// Retry delays after a failed (re)configuration.
-const RETRY_INITIAL_MS: u64 = 100;
-const RETRY_MAX_MS: u64 = 1000;
-/// Consecutive failed reads after which the device is identified and configured again.
-const MAX_READ_FAILURES: u32 = 3;
-/// Periods without new data after which the device counts as stuck.
-const STUCK_AFTER_PERIODS: u64 = 5;
-/// Poll again this soon when the data is not ready yet [ns].
-const NOT_READY_RETRY_NS: u64 = 500_000;
 /// A repeated error is logged again after this long.
 const REPEAT_LOG_NS: u64 = 10_000_000_000;
 
@@ -99,14 +91,9 @@ where
         );
     }
 
-    let period_ns = (1e9 / settings.device.rate.hz()) as u64;
+    let mut acquisition = Acquisition::new(settings.device.rate.hz());
     let mut driver: Option<Hmc5883l<I>> = None;
     let mut overflow_count = 0u32;
-    let mut retry_ms = RETRY_INITIAL_MS;
-    let mut next_attempt_ns = 0u64;
-    let mut next_poll_ns = 0u64;
-    let mut last_data_ns = 0u64;
-    let mut read_failures = 0u32;
     let mut next_heartbeat_ns = 0u64;
     let mut last_error = (String::new(), 0u64);
     let mut last_sample = Compass::default();
@@ -114,7 +101,7 @@ where
     while !stop.is_set() {
         let now = reckon_kit::monotonic_ns();
         if now >= next_heartbeat_ns {
-            let state = if driver.is_some() {
+            let state = if acquisition.connected() {
                 heartbeat_state::RUNNING
             } else {
                 heartbeat_state::DEGRADED
@@ -123,37 +110,35 @@ where
             next_heartbeat_ns = now + reckon_kit::heartbeat::HEARTBEAT_PERIOD.as_nanos() as u64;
         }
 
-        match driver.as_mut() {
-            None if now >= next_attempt_ns => match connect(&mut open, settings) {
-                Ok(ready) => {
-                    tracing::info!(
-                        rate_hz = settings.device.rate.hz(),
-                        gain_lsb_per_gauss = settings.device.gain.lsb_per_gauss(),
-                        bus = %settings.file.bus,
-                        "HMC5883L configured, continuous mode"
-                    );
-                    driver = Some(ready);
-                    retry_ms = RETRY_INITIAL_MS;
-                    read_failures = 0;
-                    last_error.0.clear();
-                    last_data_ns = now;
-                    next_poll_ns = now + period_ns;
+        let dropped = match (acquisition.due(now), driver.as_mut()) {
+            (Due::Connect, _) => {
+                match connect(&mut open, settings) {
+                    Ok(ready) => {
+                        tracing::info!(
+                            rate_hz = settings.device.rate.hz(),
+                            gain_lsb_per_gauss = settings.device.gain.lsb_per_gauss(),
+                            bus = %settings.file.bus,
+                            "HMC5883L configured, continuous mode"
+                        );
+                        driver = Some(ready);
+                        acquisition.on_connected(now);
+                        last_error.0.clear();
+                    }
+                    Err(message) => {
+                        log_error(
+                            &mut last_error,
+                            format!("{message}; retrying every {RETRY_MAX_MS} ms at most"),
+                            now,
+                        );
+                        publish_bus_error(&mut publisher, &last_sample, overflow_count, now);
+                        acquisition.on_connect_failed(now);
+                    }
                 }
-                Err(message) => {
-                    log_error(
-                        &mut last_error,
-                        format!("{message}; retrying every {RETRY_MAX_MS} ms at most"),
-                        now,
-                    );
-                    publish_bus_error(&mut publisher, &last_sample, overflow_count, now);
-                    next_attempt_ns = now + retry_ms * 1_000_000;
-                    retry_ms = (retry_ms * 2).min(RETRY_MAX_MS);
-                }
-            },
-            Some(device) if now >= next_poll_ns => match device.read_if_ready() {
+                None
+            }
+            (Due::Poll, Some(device)) => match device.read_if_ready() {
                 Ok(Some(reading)) => {
-                    read_failures = 0;
-                    last_data_ns = now;
+                    acquisition.on_data(now);
                     overflow_count = device.overflow_count;
                     let mut sample = compass_sample(&reading, &settings.heading);
                     sample.overflow_count = overflow_count;
@@ -166,51 +151,33 @@ where
                     }
                     publisher.publish(sample, now)?;
                     last_sample = sample;
-                    // The next measurement is one period after this one: look a little early
-                    // (the data became ready at most one retry before now), then retry soon,
-                    // so most samples take one or two status reads.
-                    next_poll_ns = now + period_ns - period_ns / 32;
+                    None
                 }
-                Ok(None) => {
-                    if now - last_data_ns > STUCK_AFTER_PERIODS * period_ns {
-                        log_error(
-                            &mut last_error,
-                            format!(
-                                "HMC5883L: no new data for {} ms; configuring it again",
-                                (now - last_data_ns) / 1_000_000
-                            ),
-                            now,
-                        );
-                        driver = None;
-                        next_attempt_ns = now;
-                    } else {
-                        next_poll_ns = now + NOT_READY_RETRY_NS;
-                    }
-                }
+                Ok(None) => acquisition.on_not_ready(now),
                 Err(error) => {
-                    read_failures += 1;
                     log_error(
                         &mut last_error,
                         format!("HMC5883L read failed: {error}"),
                         now,
                     );
                     publish_bus_error(&mut publisher, &last_sample, overflow_count, now);
-                    if read_failures >= MAX_READ_FAILURES {
-                        driver = None;
-                        next_attempt_ns = now + retry_ms * 1_000_000;
-                    } else {
-                        next_poll_ns = now + 1_000_000;
-                    }
+                    acquisition.on_read_failed(now)
                 }
             },
-            _ => {}
+            _ => None,
+        };
+        if let Some(why) = dropped {
+            driver = None;
+            if let Dropped::Stuck { silent_ms } = why {
+                log_error(
+                    &mut last_error,
+                    format!("HMC5883L: no new data for {silent_ms} ms; configuring it again"),
+                    now,
+                );
+            }
         }
 
-        let wake_ns = match driver {
-            Some(_) => next_poll_ns,
-            None => next_attempt_ns,
-        }
-        .min(next_heartbeat_ns);
+        let wake_ns = acquisition.wake_ns().min(next_heartbeat_ns);
         let now = reckon_kit::monotonic_ns();
         if wake_ns > now {
             std::thread::sleep(Duration::from_nanos(wake_ns - now));

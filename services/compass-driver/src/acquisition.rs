@@ -1,0 +1,191 @@
+//! When the driver talks to the HMC5883L, pure: (re)connect with backoff, poll once per
+//! output period (a little early, then soon again while the data is not ready), a device that
+//! gives no new data for a few periods or fails a few reads in a row is configured again. The
+//! service performs what [`Acquisition::due`] says and reports what happened; the times here
+//! are the service's monotonic nanoseconds.
+
+/// Retry delays after a failed (re)configuration [ms].
+pub const RETRY_INITIAL_MS: u64 = 100;
+/// The longest retry delay [ms].
+pub const RETRY_MAX_MS: u64 = 1000;
+/// Consecutive failed reads after which the device is identified and configured again.
+pub const MAX_READ_FAILURES: u32 = 3;
+/// Periods without new data after which the device counts as stuck.
+pub const STUCK_AFTER_PERIODS: u64 = 5;
+/// Poll again this soon when the data is not ready yet [ns].
+pub const NOT_READY_RETRY_NS: u64 = 500_000;
+/// Poll again this soon after a failed read [ns].
+pub const READ_RETRY_NS: u64 = 1_000_000;
+
+/// What the driver should do now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Due {
+    /// Open the bus, identify and configure the device.
+    Connect,
+    /// Read the status and, when ready, the data.
+    Poll,
+    /// Nothing until [`Acquisition::wake_ns`].
+    Wait,
+}
+
+/// Why the device is dropped and configured again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dropped {
+    /// No new data for this many ms.
+    Stuck { silent_ms: u64 },
+    /// [`MAX_READ_FAILURES`] reads failed in a row.
+    ReadFailures,
+}
+
+/// The acquisition schedule of one device.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Acquisition {
+    period_ns: u64,
+    connected: bool,
+    retry_ms: u64,
+    next_attempt_ns: u64,
+    next_poll_ns: u64,
+    last_data_ns: u64,
+    read_failures: u32,
+}
+
+impl Acquisition {
+    /// A device read at `rate_hz` (its output rate, > 0), not connected yet.
+    pub fn new(rate_hz: f64) -> Self {
+        Self {
+            period_ns: (1e9 / rate_hz.max(0.1)) as u64,
+            connected: false,
+            retry_ms: RETRY_INITIAL_MS,
+            next_attempt_ns: 0,
+            next_poll_ns: 0,
+            last_data_ns: 0,
+            read_failures: 0,
+        }
+    }
+
+    /// True while the device is configured and being read.
+    pub fn connected(&self) -> bool {
+        self.connected
+    }
+
+    /// What to do at `now_ns`.
+    pub fn due(&self, now_ns: u64) -> Due {
+        match self.connected {
+            false if now_ns >= self.next_attempt_ns => Due::Connect,
+            true if now_ns >= self.next_poll_ns => Due::Poll,
+            _ => Due::Wait,
+        }
+    }
+
+    /// When something is next due [ns].
+    pub fn wake_ns(&self) -> u64 {
+        if self.connected {
+            self.next_poll_ns
+        } else {
+            self.next_attempt_ns
+        }
+    }
+
+    /// The device is configured: its first data is due one period later.
+    pub fn on_connected(&mut self, now_ns: u64) {
+        self.connected = true;
+        self.retry_ms = RETRY_INITIAL_MS;
+        self.read_failures = 0;
+        self.last_data_ns = now_ns;
+        self.next_poll_ns = now_ns + self.period_ns;
+    }
+
+    /// The (re)configuration failed: tried again after a delay that doubles up to
+    /// [`RETRY_MAX_MS`]; returns that delay [ms].
+    pub fn on_connect_failed(&mut self, now_ns: u64) -> u64 {
+        let delay_ms = self.retry_ms;
+        self.next_attempt_ns = now_ns + delay_ms * 1_000_000;
+        self.retry_ms = (self.retry_ms * 2).min(RETRY_MAX_MS);
+        delay_ms
+    }
+
+    /// New data was read: the next measurement is one period after this one; look a little
+    /// early (the data became ready at most one retry before now), then retry soon, so most
+    /// samples take one or two status reads.
+    pub fn on_data(&mut self, now_ns: u64) {
+        self.read_failures = 0;
+        self.last_data_ns = now_ns;
+        self.next_poll_ns = now_ns + self.period_ns - self.period_ns / 32;
+    }
+
+    /// The data was not ready: poll again soon, or drop a stuck device.
+    pub fn on_not_ready(&mut self, now_ns: u64) -> Option<Dropped> {
+        let silent_ns = now_ns.saturating_sub(self.last_data_ns);
+        if silent_ns > STUCK_AFTER_PERIODS * self.period_ns {
+            self.connected = false;
+            self.next_attempt_ns = now_ns;
+            return Some(Dropped::Stuck {
+                silent_ms: silent_ns / 1_000_000,
+            });
+        }
+        self.next_poll_ns = now_ns + NOT_READY_RETRY_NS;
+        None
+    }
+
+    /// A read failed: retried soon, the device dropped after [`MAX_READ_FAILURES`] in a row.
+    pub fn on_read_failed(&mut self, now_ns: u64) -> Option<Dropped> {
+        self.read_failures += 1;
+        if self.read_failures >= MAX_READ_FAILURES {
+            self.connected = false;
+            self.next_attempt_ns = now_ns + self.retry_ms * 1_000_000;
+            return Some(Dropped::ReadFailures);
+        }
+        self.next_poll_ns = now_ns + READ_RETRY_NS;
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn connection_retries_back_off_and_a_connection_is_polled_once_per_period() {
+        let mut acq = Acquisition::new(75.0);
+        assert_eq!(acq.due(0), Due::Connect);
+        let delays: Vec<u64> = (0..6).map(|_| acq.on_connect_failed(0)).collect();
+        assert_eq!(delays, [100, 200, 400, 800, 1000, 1000]);
+        assert_eq!(acq.due(999 * MS), Due::Wait);
+        assert_eq!(acq.due(1000 * MS), Due::Connect);
+        acq.on_connected(1000 * MS);
+        let period = 13_333_333;
+        assert_eq!(acq.wake_ns(), 1000 * MS + period);
+        assert_eq!(acq.due(1000 * MS + period - 1), Due::Wait);
+        acq.on_data(1000 * MS + period);
+        assert_eq!(acq.wake_ns(), 1000 * MS + 2 * period - period / 32);
+        // A new connection starts the backoff again.
+        assert!(acq.connected());
+        assert_eq!(acq.on_read_failed(0), None);
+        assert_eq!(acq.on_read_failed(0), None);
+        assert_eq!(acq.on_read_failed(0), Some(Dropped::ReadFailures));
+        assert!(!acq.connected());
+        assert_eq!(acq.wake_ns(), 100 * MS);
+    }
+
+    #[test]
+    fn a_device_without_new_data_for_five_periods_is_configured_again() {
+        let mut acq = Acquisition::new(75.0);
+        acq.on_connected(0);
+        let period = 13_333_333u64;
+        assert_eq!(acq.on_not_ready(5 * period), None);
+        assert_eq!(acq.wake_ns(), 5 * period + NOT_READY_RETRY_NS);
+        assert_eq!(
+            acq.on_not_ready(5 * period + 1),
+            Some(Dropped::Stuck { silent_ms: 66 })
+        );
+        assert_eq!(acq.due(5 * period + 1), Due::Connect);
+        // A read in between resets the count of failures.
+        acq.on_connected(0);
+        acq.on_read_failed(0);
+        acq.on_read_failed(0);
+        acq.on_data(1);
+        assert_eq!(acq.on_read_failed(2), None);
+    }
+}
