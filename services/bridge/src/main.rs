@@ -11,7 +11,6 @@
 use anyhow::{Context, anyhow};
 use clap::Parser;
 use iceoryx2::port::listener::Listener;
-use iceoryx2::prelude::*;
 use reckon_bridge::config::{self, Route};
 use reckon_bridge::inbound::{Gate, Policy};
 use reckon_bridge::rate::{self, RateLimit};
@@ -322,41 +321,29 @@ fn run(args: &Args) -> anyhow::Result<()> {
             None
         });
     }
-    let beat = waitset
-        .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
-        .map_err(|e| anyhow!("{e:?}"))?;
     heartbeat.beat_or_warn(heartbeat_state::RUNNING);
-    loop {
-        let result = waitset.wait_and_process_once(|id| {
-            let now_ns = reckon_kit::monotonic_ns();
-            for (index, ((forwarder, _), sender)) in forwarders.iter().zip(&mut senders).enumerate()
+    let health = |_: &()| heartbeat_state::RUNNING;
+    reckon_kit::event_loop::run(&waitset, &mut heartbeat, &mut (), health, |_, id| {
+        let now_ns = reckon_kit::monotonic_ns();
+        for (index, ((forwarder, _), sender)) in forwarders.iter().zip(&mut senders).enumerate() {
+            if guards[index]
+                .as_ref()
+                .is_some_and(|guard| id.has_event_from(guard))
             {
-                if guards[index]
-                    .as_ref()
-                    .is_some_and(|guard| id.has_event_from(guard))
-                {
-                    forwarder.forward_each(sender, now_ns);
-                }
-                if tickers[index]
-                    .as_ref()
-                    .is_some_and(|ticker| id.has_event_from(ticker))
-                {
-                    forwarder.forward_newest(sender, now_ns);
-                }
+                forwarder.forward_each(sender, now_ns);
             }
-            if id.has_event_from(&beat) {
-                heartbeat.beat_or_warn(heartbeat_state::RUNNING);
+            if tickers[index]
+                .as_ref()
+                .is_some_and(|ticker| id.has_event_from(ticker))
+            {
+                forwarder.forward_newest(sender, now_ns);
             }
-            CallbackProgression::Continue
-        });
-        if !reckon_kit::node::keep_running(result)? {
-            break;
         }
-    }
+        Ok(())
+    })?;
     // Leave at once, so ground stations see it now rather than at a timeout.
     drop(token);
     let _ = session.close().wait();
-    heartbeat.beat_or_warn(heartbeat_state::STOPPING);
     Ok(())
 }
 

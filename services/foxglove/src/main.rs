@@ -11,7 +11,6 @@ use anyhow::{Context, anyhow};
 use clap::Parser;
 use foxglove::websocket::{Capability, ChannelView, Client, ClientChannel, ServerListener, Status};
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema};
-use iceoryx2::prelude::*;
 use reckon_foxglove::SCENE_TOPIC;
 use reckon_foxglove::command::{self, Commands};
 use reckon_foxglove::config::{self, Settings};
@@ -371,46 +370,30 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let drain = waitset
         .attach_interval(DRAIN_PERIOD)
         .map_err(|e| anyhow!("{e:?}"))?;
-    let beat = waitset
-        .attach_interval(reckon_kit::heartbeat::HEARTBEAT_PERIOD)
-        .map_err(|e| anyhow!("{e:?}"))?;
     heartbeat.beat_or_warn(heartbeat_state::RUNNING);
-    let mut failure: Option<anyhow::Error> = None;
-    loop {
-        let result = waitset.wait_and_process_once(|id| {
-            if id.has_event_from(&drain) {
-                for (subscriber, gate) in subscribers.iter().zip(&mut gates) {
-                    if let Err(error) = subscriber.drain_into(gate, &mut views, &mut out) {
-                        failure = Some(error);
-                    }
-                }
-                let now_ns = reckon_kit::monotonic_ns();
-                let notes = listener
-                    .notes
-                    .lock()
-                    .map(|mut notes| std::mem::take(&mut *notes))
-                    .unwrap_or_default();
-                for note in notes {
-                    views.log(now_ns, log_level::WARNING, &note, &mut out);
-                }
-                if listener.scene_subscribed.swap(false, Ordering::Relaxed) {
-                    views.resend_trajectories();
-                }
-                views.tick(now_ns, &mut out);
-            }
-            if id.has_event_from(&beat) {
-                heartbeat.beat_or_warn(heartbeat_state::RUNNING);
-            }
-            CallbackProgression::Continue
-        });
-        if let Some(error) = failure.take() {
-            return Err(error);
+    let health = |_: &()| heartbeat_state::RUNNING;
+    reckon_kit::event_loop::run(&waitset, &mut heartbeat, &mut (), health, |_, id| {
+        if !id.has_event_from(&drain) {
+            return Ok(());
         }
-        if !reckon_kit::node::keep_running(result)? {
-            break;
+        for (subscriber, gate) in subscribers.iter().zip(&mut gates) {
+            subscriber.drain_into(gate, &mut views, &mut out)?;
         }
-    }
-    heartbeat.beat_or_warn(heartbeat_state::STOPPING);
+        let now_ns = reckon_kit::monotonic_ns();
+        let notes = listener
+            .notes
+            .lock()
+            .map(|mut notes| std::mem::take(&mut *notes))
+            .unwrap_or_default();
+        for note in notes {
+            views.log(now_ns, log_level::WARNING, &note, &mut out);
+        }
+        if listener.scene_subscribed.swap(false, Ordering::Relaxed) {
+            views.resend_trajectories();
+        }
+        views.tick(now_ns, &mut out);
+        Ok(())
+    })?;
     let _ = server.stop();
     if let Ok(commands) = listener.commands.lock() {
         tracing::info!(
