@@ -32,10 +32,8 @@ use crate::policy::{Decision, ExitKind, RestartTracker};
 use nix::sys::signal::Signal;
 use reckon_ipc_types::{FixedText, ServiceStatusRow, event_kind, log_level, service_state};
 
-/// Nanoseconds in `ms` milliseconds.
-pub const fn ms(ms: u64) -> u64 {
-    ms * 1_000_000
-}
+/// Nanoseconds in `ms` milliseconds (saturating).
+pub use reckon_ipc_types::time::ms_to_ns as ms;
 
 /// How often the status is published [ns].
 pub const STATUS_PERIOD_NS: u64 = ms(500);
@@ -997,13 +995,22 @@ impl Lifecycle {
         }) {
             let service = &mut self.services[index];
             let timeout_ns = ms(service.config.heartbeat_timeout_ms);
-            let Some(sb) = service
-                .standby
-                .as_mut()
-                .filter(|sb| !sb.retiring && standby)
-            else {
+            let Some(sb) = service.standby.as_mut().filter(|sb| !sb.retiring) else {
                 return;
             };
+            if !standby {
+                // It acts as the active process, but the daemon did not promote it: a second
+                // driver or estimator must never run. Killed, and replaced later.
+                sb.retiring = true;
+                sb.process.alive_until_ns = u64::MAX;
+                self.signal(Target::Group(pid), Signal::SIGKILL);
+                self.standby_failed(
+                    index,
+                    now,
+                    &format!("the standby (pid {pid}) acted as active without a promotion: killed"),
+                );
+                return;
+            }
             sb.process.alive_until_ns = now + timeout_ns;
             if !sb.ready {
                 sb.ready = true;
@@ -2028,9 +2035,6 @@ mod tests {
         rig.up();
         let standby = rig.standby("a").expect("a standby once the service runs");
         assert!(!standby.ready);
-        // A beat in another state than STANDBY does not make it ready.
-        rig.beat_standby("a", false);
-        assert!(!rig.standby("a").expect("standby").ready);
         let actions = rig.beat_standby("a", true);
         assert!(rig.standby("a").expect("standby").ready);
         assert_eq!(
@@ -2154,6 +2158,28 @@ mod tests {
             signal: Some(9),
         });
         assert!(events(&actions, event_kind::INFO).is_empty(), "{actions:?}");
+    }
+
+    #[test]
+    fn a_standby_that_acts_as_active_without_a_promotion_is_killed_and_never_promoted() {
+        let (mut rig, standby) = with_ready_standby();
+        let active = rig.process("a").pid;
+        let actions = rig.beat_standby("a", false);
+        assert!(signals(&actions).contains(&(Target::Group(standby), Signal::SIGKILL)));
+        assert_eq!(
+            events(&actions, event_kind::INFO),
+            [format!(
+                "the standby (pid {standby}) acted as active without a promotion: killed; another standby in 1 s"
+            )]
+        );
+        // The active process is untouched; a crash now is a cold restart.
+        assert_eq!(rig.process("a").pid, active);
+        let actions = rig.exit("a", None, Some(9));
+        assert!(
+            !signals(&actions)
+                .iter()
+                .any(|(_, s)| *s == reckon_kit::standby::PROMOTE_SIGNAL)
+        );
     }
 
     #[test]

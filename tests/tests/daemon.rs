@@ -194,6 +194,14 @@ fn a_warm_standby_takes_over_a_killed_service_resumes_its_state_and_is_replaced(
     )
     .unwrap();
 
+    // Only the daemon promotes: SIGUSR1 from anyone else (here the test) changes nothing.
+    let (active, standby) = pids(&wait_standby(&harness, "serial-driver"));
+    harness.signal(standby, nix::sys::signal::Signal::SIGUSR1);
+    std::thread::sleep(Duration::from_millis(500));
+    let row = wait_standby(&harness, "serial-driver");
+    assert_eq!(pids(&row), (active, standby), "{row}");
+    assert!(pid_alive(active) && pid_alive(standby));
+
     for service in ["serial-driver", "odometry", "heading-controller"] {
         let (pid, standby) = pids(&wait_standby(&harness, service));
         assert!(pid_alive(standby), "{service}: its standby {standby} runs");

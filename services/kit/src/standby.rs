@@ -5,7 +5,9 @@
 //! and opens every port (its heartbeat publisher sends nothing yet), then calls [`hold`]
 //! before it touches the hardware or any state the active process still owns (the serial
 //! port, the checkpoint). There it beats `heartbeat_state::STANDBY` at once and every
-//! [`HEARTBEAT_PERIOD`] and waits for [`PROMOTE_SIGNAL`];
+//! [`HEARTBEAT_PERIOD`] and waits for [`PROMOTE_SIGNAL`] from its parent (the daemon): the
+//! signal from any other process is ignored and logged, so that nothing but the daemon can make
+//! a second active driver or estimator;
 //! on it, it beats `STARTING` at once and goes on as a started process would. The daemon
 //! blocks the signal between fork and exec, so no thread of the standby can die of it before
 //! [`hold`] waits for it; SIGTERM while held ends the standby (nothing was opened yet).
@@ -57,17 +59,21 @@ pub fn hold(heartbeat: &mut HeartbeatPublisher) -> anyhow::Result<u64> {
     heartbeat.beat(heartbeat_state::STANDBY)?;
     tracing::info!("warm standby: ports open, waiting to be promoted");
     let period_ms = u16::try_from(HEARTBEAT_PERIOD.as_millis()).unwrap_or(u16::MAX);
+    let daemon = nix::unistd::getppid().as_raw();
     loop {
         let mut fds = [PollFd::new(promotions.as_fd(), PollFlags::POLLIN)];
         match poll(&mut fds, PollTimeout::from(period_ms)) {
             Ok(0) | Err(nix::errno::Errno::EINTR) => {
                 heartbeat.beat_or_warn(heartbeat_state::STANDBY)
             }
-            Ok(_) => {
-                if matches!(promotions.read_signal(), Ok(Some(_))) {
-                    break;
-                }
-            }
+            Ok(_) => match promotions.read_signal() {
+                Ok(Some(info)) if i64::from(info.ssi_pid) == i64::from(daemon) => break,
+                Ok(Some(info)) => tracing::warn!(
+                    "ignored a promotion signal from pid {} (only the daemon, pid {daemon}, promotes)",
+                    info.ssi_pid
+                ),
+                _ => {}
+            },
             Err(error) => return Err(error).context("waiting to be promoted"),
         }
     }
