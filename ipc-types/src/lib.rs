@@ -13,6 +13,7 @@ pub mod samples;
 pub mod schema;
 pub mod sequence;
 pub mod text;
+pub mod time;
 
 pub use layout::{Field, Layout};
 pub use registry::{Sample, TOPICS, Topic, TopicVisitor, layout_fingerprint};

@@ -4,6 +4,8 @@
 //! service performs what [`Acquisition::due`] says and reports what happened; the times here
 //! are the service's monotonic nanoseconds.
 
+use reckon_ipc_types::time::ms_to_ns;
+
 /// Retry delays after a failed (re)configuration [ms].
 pub const RETRY_INITIAL_MS: u64 = 100;
 /// The longest retry delay [ms].
@@ -99,7 +101,7 @@ impl Acquisition {
     /// [`RETRY_MAX_MS`]; returns that delay [ms].
     pub fn on_connect_failed(&mut self, now_ns: u64) -> u64 {
         let delay_ms = self.retry_ms;
-        self.next_attempt_ns = now_ns + delay_ms * 1_000_000;
+        self.next_attempt_ns = now_ns + ms_to_ns(delay_ms);
         self.retry_ms = (self.retry_ms * 2).min(RETRY_MAX_MS);
         delay_ms
     }
@@ -132,7 +134,7 @@ impl Acquisition {
         self.read_failures += 1;
         if self.read_failures >= MAX_READ_FAILURES {
             self.connected = false;
-            self.next_attempt_ns = now_ns + self.retry_ms * 1_000_000;
+            self.next_attempt_ns = now_ns + ms_to_ns(self.retry_ms);
             return Some(Dropped::ReadFailures);
         }
         self.next_poll_ns = now_ns + READ_RETRY_NS;
@@ -144,7 +146,7 @@ impl Acquisition {
 mod tests {
     use super::*;
 
-    const MS: u64 = 1_000_000;
+    const MS: u64 = reckon_ipc_types::time::NS_PER_MS;
 
     #[test]
     fn connection_retries_back_off_and_a_connection_is_polled_once_per_period() {

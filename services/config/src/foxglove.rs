@@ -98,7 +98,7 @@ impl Settings {
 
     /// How long a client's setpoint stays valid [ns].
     pub fn command_validity_ns(&self) -> u64 {
-        self.config.command_validity_ms * 1_000_000
+        reckon_ipc_types::time::ms_to_ns(self.config.command_validity_ms)
     }
 }
 

@@ -231,7 +231,7 @@ mod tests {
         }
     }
 
-    const MS: u64 = 1_000_000;
+    const MS: u64 = reckon_ipc_types::time::NS_PER_MS;
 
     #[test]
     fn a_latched_safe_stop_ignores_and_counts_commands_until_cleared_and_commanded_anew() {

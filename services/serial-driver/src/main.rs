@@ -160,7 +160,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         SubscriberOptions::LATEST,
     )?;
     let mut heartbeat = HeartbeatPublisher::new(&node, "serial-driver")?;
-    let dead_man_ns = config.dead_man_ms * 1_000_000;
+    let dead_man_ns = reckon_ipc_types::time::ms_to_ns(config.dead_man_ms);
     let mut arbiter = DriveArbiter::new(dead_man_ns);
     let mut last_sent: Option<(i16, i16)> = None;
     let mut last_reason = DriveReason::NoCommand;
@@ -391,7 +391,7 @@ fn reader_thread(
         lines.restart();
         shared.link.store(link_state::CONNECTING, Ordering::Relaxed);
         let mut link = LinkMonitor::opened(
-            config.link_timeout_ms * 1_000_000,
+            reckon_ipc_types::time::ms_to_ns(config.link_timeout_ms),
             reckon_kit::monotonic_ns(),
         );
 

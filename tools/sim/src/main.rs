@@ -452,7 +452,9 @@ fn apply_fault_commands(
     now_ns: u64,
 ) -> anyhow::Result<()> {
     faults.drain(|fault| {
-        let until = now_ns + u64::from(fault.duration_ms) * 1_000_000;
+        let until = now_ns.saturating_add(reckon_ipc_types::time::ms_to_ns(u64::from(
+            fault.duration_ms,
+        )));
         let rate = if fault.rate > 0.0 { fault.rate } else { 0.01 };
         tracing::warn!(
             kind = sim_fault_kind::name(fault.kind),
