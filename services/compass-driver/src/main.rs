@@ -10,6 +10,7 @@ use reckon_compass_driver::heading::compass_sample;
 use reckon_compass_driver::hmc5883l::{DriverError, Hmc5883l};
 use reckon_compass_driver::sim_bus::SimI2c;
 use reckon_ipc_types::{Compass, compass_flags, heartbeat_state, registry};
+use reckon_kit::logging::Limiter;
 use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -56,9 +57,6 @@ fn main() {
     });
 }
 
-/// A repeated error is logged again after this long.
-const REPEAT_LOG_NS: u64 = 10_000_000_000;
-
 fn run<I, E>(
     args: &Args,
     settings: &Settings,
@@ -95,7 +93,7 @@ where
     let mut driver: Option<Hmc5883l<I>> = None;
     let mut overflow_count = 0u32;
     let mut next_heartbeat_ns = 0u64;
-    let mut last_error = (String::new(), 0u64);
+    let mut last_error = Limiter::default();
     let mut last_sample = Compass::default();
 
     while !stop.is_set() {
@@ -122,7 +120,7 @@ where
                         );
                         driver = Some(ready);
                         acquisition.on_connected(now);
-                        last_error.0.clear();
+                        last_error.reset();
                     }
                     Err(message) => {
                         log_error(
@@ -212,11 +210,10 @@ where
     Ok(driver)
 }
 
-/// Logs `message` unless it repeats the last one within [`REPEAT_LOG_NS`].
-fn log_error(last: &mut (String, u64), message: String, now_ns: u64) {
-    if message != last.0 || now_ns >= last.1 + REPEAT_LOG_NS {
+/// Logs `message` unless it repeats the last one within 10 s.
+fn log_error(limiter: &mut Limiter, message: String, now_ns: u64) {
+    if limiter.allow(&message, now_ns) {
         tracing::error!("{message}");
-        *last = (message, now_ns);
     }
 }
 

@@ -23,3 +23,50 @@ pub fn init() {
         .compact()
         .try_init();
 }
+
+/// How long a lasting complaint stays quiet before it is logged again [ns].
+pub const REPEAT_EVERY_NS: u64 = 10_000_000_000;
+
+/// "Log it again after 10 s": lets a complaint through at once, and the same one again only
+/// after [`REPEAT_EVERY_NS`], so that a lasting failure (a bus that keeps failing, a flood of
+/// refused commands) neither floods the log nor goes quiet. A different complaint passes at
+/// once.
+#[derive(Debug, Clone, Default)]
+pub struct Limiter {
+    last: Option<(String, u64)>,
+}
+
+impl Limiter {
+    /// True when `complaint` should be logged at `now_ns`.
+    pub fn allow(&mut self, complaint: &str, now_ns: u64) -> bool {
+        let allowed = match &self.last {
+            Some((last, at_ns)) => last != complaint || now_ns >= at_ns + REPEAT_EVERY_NS,
+            None => true,
+        };
+        if allowed {
+            self.last = Some((complaint.to_string(), now_ns));
+        }
+        allowed
+    }
+
+    /// Forgets the last complaint (the failure ended): its next one passes at once.
+    pub fn reset(&mut self) {
+        self.last = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_complaint_passes_once_per_ten_seconds_and_a_new_one_at_once() {
+        let mut limiter = Limiter::default();
+        let s = 1_000_000_000;
+        assert!(limiter.allow("bus failed", 0));
+        assert!(!limiter.allow("bus failed", 9 * s));
+        assert!(limiter.allow("no device", 9 * s));
+        assert!(!limiter.allow("no device", 18 * s));
+        assert!(limiter.allow("no device", 19 * s));
+    }
+}
