@@ -5,6 +5,7 @@
 //! another). Every refusal is counted per sender and reason. Pure: fed messages and times.
 
 use crate::fleet::{self, Manifest};
+use crate::info::{InRoute, SenderCounts};
 use crate::wire::Envelope;
 use reckon_ipc_types::command::{SetpointRefusal, check_setpoint};
 use reckon_ipc_types::{HeadingSetpoint, Topic};
@@ -55,20 +56,19 @@ impl SenderStats {
         self.refused.iter().sum()
     }
 
-    /// As JSON: counters and refusals by reason (only reasons that occurred).
-    pub fn json(&self) -> serde_json::Value {
-        let refused: serde_json::Map<String, serde_json::Value> = SetpointRefusal::ALL
-            .iter()
-            .zip(self.refused)
-            .filter(|(_, n)| *n > 0)
-            .map(|(reason, n)| (reason.name().to_string(), n.into()))
-            .collect();
-        serde_json::json!({
-            "received": self.received,
-            "published": self.published,
-            "refused": refused,
-            "last_refusal": self.last_refusal,
-        })
+    /// For `@info`: counters and refusals by reason (only reasons that occurred).
+    pub fn counts(&self) -> SenderCounts {
+        SenderCounts {
+            received: self.received,
+            published: self.published,
+            refused: SetpointRefusal::ALL
+                .iter()
+                .zip(self.refused)
+                .filter(|(_, n)| *n > 0)
+                .map(|(reason, n)| (reason.name().to_string(), n))
+                .collect(),
+            last_refusal: self.last_refusal.clone(),
+        }
     }
 }
 
@@ -198,24 +198,28 @@ impl Gate {
         })
     }
 
-    /// As JSON, for the bridge's `@info`.
-    pub fn json(&self) -> serde_json::Value {
+    /// For the bridge's `@info`.
+    pub fn info(&self) -> InRoute {
         let (received, published, refused) = self.totals();
         let limited: u64 = self
             .senders
             .values()
             .map(|s| s.refused[refusal_index(SetpointRefusal::RateLimited)])
             .sum();
-        serde_json::json!({
-            "topic": self.topic.name,
-            "max_rate_hz": self.max_rate_hz,
-            "per_sender": true,
-            "received": received,
-            "published": published,
-            "rejected": refused - limited,
-            "limited": limited,
-            "senders": self.senders.iter().map(|(name, s)| (name.clone(), s.json())).collect::<serde_json::Map<_, _>>(),
-        })
+        InRoute {
+            topic: self.topic.name.to_string(),
+            max_rate_hz: self.max_rate_hz,
+            per_sender: true,
+            received,
+            published,
+            rejected: refused - limited,
+            limited,
+            senders: self
+                .senders
+                .iter()
+                .map(|(name, s)| (name.clone(), s.counts()))
+                .collect(),
+        }
     }
 }
 
@@ -280,10 +284,10 @@ mod tests {
             assert_eq!(refused.reason, SetpointRefusal::NotAnOperator);
             assert_eq!(refused.sender, sender);
         }
-        let info = gate.json();
-        assert_eq!(info["published"], 1);
-        assert_eq!(info["rejected"], 3);
-        assert_eq!(info["senders"]["eye"]["refused"]["not-an-operator"], 1);
+        let info = gate.info();
+        assert_eq!(info.published, 1);
+        assert_eq!(info.rejected, 3);
+        assert_eq!(info.senders["eye"].refused["not-an-operator"], 1);
         // A key naming no sender.
         let refused = gate
             .admit("reckon/r1/control/setpoint", &payload, Some(&attachment), 0)

@@ -11,6 +11,7 @@
 //!   access rules made from them.
 //! - [`inbound`]: the gate of commands from the network (sender, role, bytes, values, a rate
 //!   limit per sender), counting each refusal per sender and reason.
+//! - [`info`]: the bridge's `@info` reply, typed, built by the bridge and parsed by the tools.
 //! - [`command`]: a remote setpoint made safe on the robot (its deadline on the robot's clock,
 //!   bounded).
 //! - [`session`]: the Zenoh session options every reckon process takes alike.
@@ -22,6 +23,7 @@ pub mod command;
 pub mod config;
 pub mod fleet;
 pub mod inbound;
+pub mod info;
 pub mod keys;
 pub mod rate;
 #[cfg(feature = "session")]

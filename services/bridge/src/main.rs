@@ -13,6 +13,7 @@ use clap::Parser;
 use iceoryx2::port::listener::Listener;
 use reckon_bridge::config::{self, Route};
 use reckon_bridge::inbound::{Gate, Policy};
+use reckon_bridge::info::{BridgeInfo, OutRoute};
 use reckon_bridge::rate::{self, RateLimit};
 use reckon_bridge::session::{self, ZenohArgs};
 use reckon_bridge::wire::Envelope;
@@ -20,6 +21,7 @@ use reckon_bridge::{command, keys};
 use reckon_ipc_types::command::SetpointRefusal;
 use reckon_ipc_types::registry::{self, TopicVisitor};
 use reckon_ipc_types::{HeadingSetpoint, Sample, Topic, heartbeat_state};
+use reckon_kit::logging::Limiter;
 use reckon_kit::topic::{SubscriberOptions, Watcher};
 use reckon_kit::{CommonArgs, HeartbeatPublisher, Ipc, IpcNode, Prefix, TopicPublisher};
 use std::path::PathBuf;
@@ -80,7 +82,7 @@ struct Sender {
     /// The layout fingerprint every message carries (built once; clones share it).
     attachment: zenoh::bytes::ZBytes,
     stats: Arc<OutStats>,
-    last_warning_ns: u64,
+    warnings: Limiter,
 }
 
 impl Sender {
@@ -98,8 +100,7 @@ impl Sender {
             }
             Err(error) => {
                 self.stats.failed.fetch_add(1, Ordering::Relaxed);
-                if now_ns.saturating_sub(self.last_warning_ns) > 10_000_000_000 {
-                    self.last_warning_ns = now_ns;
+                if self.warnings.allow("send", now_ns) {
                     tracing::warn!(
                         "sending {} to Zenoh failed: {error}",
                         self.publisher.key_expr()
@@ -192,7 +193,7 @@ impl TopicVisitor for MakeForwarder<'_> {
             envelope: Envelope::new(),
             attachment: Envelope::new().attachment().to_vec().into(),
             stats: self.stats,
-            last_warning_ns: 0,
+            warnings: Limiter::default(),
         };
         Ok((Box::new(subscriber), sender))
     }
@@ -247,7 +248,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
             (*route, Arc::new(Mutex::new(gate)))
         })
         .collect();
-    let validity_ns = settings.config.command_validity_ms * 1_000_000;
+    let validity_ns = reckon_ipc_types::time::ms_to_ns(settings.config.command_validity_ms);
     for (route, gate) in &gates {
         let (prefix, session, route, gate) =
             (prefix.clone(), session.clone(), *route, Arc::clone(gate));
@@ -272,7 +273,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let _queryable = session
         .declare_queryable(info_key.clone())
         .callback(move |query| {
-            let reply = info().to_string();
+            let reply = info().json().to_string();
             if let Err(error) = query.reply(info_key.clone(), reply).wait() {
                 tracing::debug!("answering an info query: {error}");
             }
@@ -366,7 +367,9 @@ fn inbound(
         .declare_subscriber(key.clone())
         .wait()
         .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
-    let mut last_warning_ns = 0;
+    // Refusals are logged at most every 10 s (whoever sends them: a flood from many senders
+    // must not flood the log either); the counts per sender are in `@info`.
+    let mut warnings = Limiter::default();
     while let Ok(sample) = subscriber.recv() {
         let now_ns = reckon_kit::monotonic_ns();
         let payload = sample.payload().to_bytes();
@@ -386,9 +389,8 @@ fn inbound(
             }
             Err(refused) => {
                 if refused.reason != SetpointRefusal::RateLimited
-                    && now_ns.saturating_sub(last_warning_ns) > 10_000_000_000
+                    && warnings.allow("refused", now_ns)
                 {
-                    last_warning_ns = now_ns;
                     tracing::warn!(
                         "refused a command from {} on {}: {}",
                         refused.sender,
@@ -408,33 +410,42 @@ fn info_json(
     options: &session::SessionOptions,
     out: &[(Route, Arc<OutStats>)],
     inbound: &[(Route, Arc<Mutex<Gate>>)],
-) -> serde_json::Value {
+) -> BridgeInfo {
     let load = |counter: &AtomicU64| counter.load(Ordering::Relaxed);
-    serde_json::json!({
-        "robot": robot,
-        "pid": std::process::id(),
-        "version": env!("CARGO_PKG_VERSION"),
-        "layout_fingerprint": format!("{:016x}", reckon_ipc_types::layout_fingerprint()),
-        "command_validity_ms": command_validity_ms,
-        "certificate": options.identity_name(),
-        "security": match options.security {
+    BridgeInfo {
+        robot: robot.to_string(),
+        pid: std::process::id(),
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        layout_fingerprint: format!("{:016x}", reckon_ipc_types::layout_fingerprint()),
+        command_validity_ms,
+        certificate: options.identity_name().to_string(),
+        security: match options.security {
             session::Security::Fleet(_) => "mutual-tls",
             session::Security::Insecure => "insecure",
-        },
-        "connect": options.connect,
-        "listen": options.listen,
-        "multicast": options.multicast,
-        "out": out.iter().map(|(route, stats)| serde_json::json!({
-            "topic": route.topic.name,
-            "max_rate_hz": route.max_rate_hz,
-            "mode": if rate::downsampled(route.topic, route.max_rate_hz) { "newest on a timer" } else { "each sample" },
-            "forwarded": load(&stats.forwarded),
-            "skipped": load(&stats.skipped),
-            "failed": load(&stats.failed),
-        })).collect::<Vec<_>>(),
-        "in": inbound
+        }
+        .to_string(),
+        connect: options.connect.clone(),
+        listen: options.listen.clone(),
+        multicast: options.multicast,
+        out: out
             .iter()
-            .map(|(_, gate)| gate.lock().map(|g| g.json()).unwrap_or_default())
-            .collect::<Vec<_>>(),
-    })
+            .map(|(route, stats)| OutRoute {
+                topic: route.topic.name.to_string(),
+                max_rate_hz: route.max_rate_hz,
+                mode: if rate::downsampled(route.topic, route.max_rate_hz) {
+                    "newest on a timer"
+                } else {
+                    "each sample"
+                }
+                .to_string(),
+                forwarded: load(&stats.forwarded),
+                skipped: load(&stats.skipped),
+                failed: load(&stats.failed),
+            })
+            .collect(),
+        inbound: inbound
+            .iter()
+            .map(|(_, gate)| gate.lock().map(|g| g.info()).unwrap_or_default())
+            .collect(),
+    }
 }

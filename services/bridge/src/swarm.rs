@@ -7,6 +7,7 @@
 //! [`SILENCE_NS`] (a frozen robot, a link that keeps its connection but passes nothing). It is
 //! *recovered* by the next message while its token is there.
 
+use crate::info::BridgeInfo;
 use crate::keys;
 use crate::wire::Envelope;
 use reckon_ipc_types::registry::{self, PayloadKind};
@@ -182,33 +183,21 @@ impl Swarm {
     /// A bridge's `@info` reply: its certificate and the commands it refused. A bridge that
     /// runs with mutual TLS under a certificate other than its robot id is flagged (the
     /// fleet's access rules keep such a robot's samples out already; this shows it).
-    pub fn on_info(&mut self, info: &serde_json::Value, now_ns: u64) -> Vec<Event> {
+    pub fn on_info(&mut self, info: &BridgeInfo, now_ns: u64) -> Vec<Event> {
         let mut events = Vec::new();
-        let Some(id) = info["robot"].as_str() else {
-            return events;
-        };
+        let id = info.robot.as_str();
         if keys::validate_robot_id(id).is_err() {
             return events;
         }
         let robot = self.entry(id, now_ns, &mut events);
-        let certificate = info["certificate"].as_str().map(String::from);
-        robot.flagged = match (&certificate, info["security"].as_str()) {
-            (Some(name), Some("mutual-tls")) if name != id => {
-                Some(format!("its bridge's certificate is {name:?}, not {id:?}"))
-            }
-            _ => None,
-        };
-        robot.certificate = certificate;
+        let certificate = &info.certificate;
+        robot.flagged = (info.security == "mutual-tls" && certificate != id)
+            .then(|| format!("its bridge's certificate is {certificate:?}, not {id:?}"));
+        robot.certificate = (!certificate.is_empty()).then(|| certificate.clone());
         robot.commands_refused.clear();
-        for route in info["in"].as_array().into_iter().flatten() {
-            let senders = route["senders"].as_object().into_iter().flatten();
-            for (sender, stats) in senders {
-                let refused: u64 = stats["refused"]
-                    .as_object()
-                    .into_iter()
-                    .flatten()
-                    .filter_map(|(_, n)| n.as_u64())
-                    .sum();
+        for route in &info.inbound {
+            for (sender, counts) in &route.senders {
+                let refused = counts.refused_total();
                 if refused > 0 {
                     *robot.commands_refused.entry(sender.clone()).or_default() += refused;
                 }
@@ -340,7 +329,7 @@ impl Swarm {
 mod tests {
     use super::*;
 
-    const MS: u64 = 1_000_000;
+    const MS: u64 = reckon_ipc_types::time::NS_PER_MS;
 
     fn pose_message(x_m: f64) -> (Vec<u8>, [u8; 8]) {
         let envelope = Envelope::new();
@@ -424,17 +413,19 @@ mod tests {
     #[test]
     fn a_bridge_whose_certificate_is_not_its_robot_is_flagged_and_refusals_are_shown() {
         let mut swarm = Swarm::new(1000 * MS);
-        let info = serde_json::json!({
+        let parse = |value: serde_json::Value| BridgeInfo::parse(&value.to_string()).unwrap();
+        let info = parse(serde_json::json!({
             "robot": "r1", "certificate": "r1", "security": "mutual-tls",
             "in": [{"senders": {"eye": {"refused": {"not-an-operator": 3}}, "op": {"refused": {}}}}],
-        });
+        }));
         swarm.on_info(&info, 0);
         let robot = swarm.robot("r1").unwrap();
         assert_eq!(robot.flagged, None);
         assert_eq!(robot.commands_refused.get("eye"), Some(&3));
         assert_eq!(robot.commands_refused.get("op"), None);
-        let forged =
-            serde_json::json!({"robot": "r2", "certificate": "op", "security": "mutual-tls"});
+        let forged = parse(
+            serde_json::json!({"robot": "r2", "certificate": "op", "security": "mutual-tls"}),
+        );
         swarm.on_info(&forged, 0);
         assert_eq!(
             swarm.robots().count(),
@@ -453,7 +444,7 @@ mod tests {
         );
         // Insecure development bridges carry no certificate to compare.
         swarm.on_info(
-            &serde_json::json!({"robot": "r3", "certificate": "insecure", "security": "insecure"}),
+            &parse(serde_json::json!({"robot": "r3", "certificate": "insecure", "security": "insecure"})),
             0,
         );
         assert_eq!(swarm.robots().count(), 2);

@@ -3,6 +3,7 @@
 //! station or another robot.
 
 use anyhow::{Context, anyhow, bail};
+use reckon_bridge::info::BridgeInfo;
 use reckon_bridge::keys;
 use reckon_bridge::session::ZenohArgs;
 use reckon_bridge::wire::Envelope;
@@ -63,10 +64,7 @@ fn nobody(robot: &str, what: &str) -> anyhow::Error {
 }
 
 /// The bridges' info, by robot: asked until `robot` answered, or for [`DISCOVERY`].
-fn infos(
-    session: &zenoh::Session,
-    robot: &str,
-) -> anyhow::Result<BTreeMap<String, serde_json::Value>> {
+fn infos(session: &zenoh::Session, robot: &str) -> anyhow::Result<BTreeMap<String, BridgeInfo>> {
     let mut found = BTreeMap::new();
     let end = Instant::now()
         + if robot == "*" {
@@ -88,10 +86,8 @@ fn infos(
                     .try_to_string()
                     .unwrap_or_default()
                     .to_string();
-                if let Ok(info) = serde_json::from_str::<serde_json::Value>(&text)
-                    && let Some(id) = info["robot"].as_str()
-                {
-                    found.insert(id.to_string(), info);
+                if let Some(info) = BridgeInfo::parse(&text) {
+                    found.insert(info.robot.clone(), info);
                 }
             }
         }
@@ -119,45 +115,46 @@ pub fn list(robot: &str, json: bool, zenoh: &ZenohArgs) -> anyhow::Result<()> {
     }
     for (id, info) in &infos {
         if json {
-            writeln!(out, "{info}")?;
+            writeln!(out, "{}", info.json())?;
             continue;
         }
-        for row in info["out"].as_array().into_iter().flatten() {
+        for row in &info.out {
             writeln!(
                 out,
                 "{:<12} {:<26} {:<4} {:>11} {:<18} {:>10} {:>9} {:>8}",
                 id,
-                row["topic"].as_str().unwrap_or("?"),
+                row.topic,
                 "out",
-                rate_text(&row["max_rate_hz"]),
-                row["mode"].as_str().unwrap_or(""),
-                row["forwarded"].to_string(),
-                row["skipped"].to_string(),
+                rate_text(row.max_rate_hz),
+                row.mode,
+                row.forwarded,
+                row.skipped,
                 "-"
             )?;
         }
-        for row in info["in"].as_array().into_iter().flatten() {
+        for row in &info.inbound {
             writeln!(
                 out,
                 "{:<12} {:<26} {:<4} {:>11} {:<18} {:>10} {:>9} {:>8}",
                 id,
-                row["topic"].as_str().unwrap_or("?"),
+                row.topic,
                 "in",
-                rate_text(&row["max_rate_hz"]),
+                rate_text(row.max_rate_hz),
                 "command",
-                row["published"].to_string(),
-                row["limited"].to_string(),
-                row["rejected"].to_string()
+                row.published,
+                row.limited,
+                row.rejected
             )?;
         }
     }
     Ok(())
 }
 
-fn rate_text(value: &serde_json::Value) -> String {
-    match value.as_f64() {
-        Some(rate) if rate > 0.0 => format!("{rate}"),
-        _ => "every".into(),
+fn rate_text(rate_hz: f64) -> String {
+    if rate_hz > 0.0 {
+        format!("{rate_hz}")
+    } else {
+        "every".into()
     }
 }
 
@@ -190,9 +187,9 @@ pub fn status(robot: &str, json: bool, zenoh: &ZenohArgs) -> anyhow::Result<()> 
             value["robot"] = id.as_str().into();
             if let Some(info) = info {
                 value["bridge"] = serde_json::json!({
-                    "certificate": info["certificate"],
-                    "security": info["security"],
-                    "in": info["in"],
+                    "certificate": info.certificate,
+                    "security": info.security,
+                    "in": info.json()["in"],
                 });
             }
             println!("{value}");
@@ -210,30 +207,27 @@ pub fn status(robot: &str, json: bool, zenoh: &ZenohArgs) -> anyhow::Result<()> 
 
 /// One line per command topic: the bridge's certificate, and each sender's commands taken
 /// and refused by reason.
-fn bridge_summary(info: &serde_json::Value) -> String {
+fn bridge_summary(info: &BridgeInfo) -> String {
     let mut text = format!(
         "bridge: certificate {} ({})",
-        info["certificate"].as_str().unwrap_or("?"),
-        info["security"].as_str().unwrap_or("?")
+        info.certificate, info.security
     );
-    for route in info["in"].as_array().into_iter().flatten() {
-        let senders: Vec<String> = route["senders"]
-            .as_object()
-            .into_iter()
-            .flatten()
-            .map(|(sender, stats)| {
-                let refused: Vec<String> = stats["refused"]
-                    .as_object()
-                    .into_iter()
-                    .flatten()
+    for route in &info.inbound {
+        let senders: Vec<String> = route
+            .senders
+            .iter()
+            .map(|(sender, counts)| {
+                let refused: Vec<String> = counts
+                    .refused
+                    .iter()
                     .map(|(reason, n)| format!("{reason} {n}"))
                     .collect();
                 if refused.is_empty() {
-                    format!("{sender}: {} taken", stats["published"])
+                    format!("{sender}: {} taken", counts.published)
                 } else {
                     format!(
                         "{sender}: {} taken, refused {}",
-                        stats["published"],
+                        counts.published,
                         refused.join(", ")
                     )
                 }
@@ -241,7 +235,7 @@ fn bridge_summary(info: &serde_json::Value) -> String {
             .collect();
         text.push_str(&format!(
             "\n{}: {}",
-            route["topic"].as_str().unwrap_or("?"),
+            route.topic,
             if senders.is_empty() {
                 "no commands yet".to_string()
             } else {

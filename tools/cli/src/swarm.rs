@@ -2,6 +2,7 @@
 //! services up/failed, last seen), and the moments robots are lost and come back.
 
 use anyhow::anyhow;
+use reckon_bridge::info::BridgeInfo;
 use reckon_bridge::keys;
 use reckon_bridge::session::ZenohArgs;
 use reckon_bridge::swarm::{Event, Swarm};
@@ -45,7 +46,7 @@ enum Message {
         robot: String,
         present: bool,
     },
-    Info(serde_json::Value),
+    Info(BridgeInfo),
 }
 
 /// How often the bridges' `@info` is asked for (their certificates and refused commands).
@@ -99,7 +100,7 @@ pub fn swarm(args: &SwarmArgs) -> anyhow::Result<()> {
                         while let Ok(reply) = replies.recv() {
                             let Ok(sample) = reply.result() else { continue };
                             let text = sample.payload().try_to_string().unwrap_or_default();
-                            if let Ok(info) = serde_json::from_str(&text)
+                            if let Some(info) = BridgeInfo::parse(&text)
                                 && infos.send(Message::Info(info)).is_err()
                             {
                                 return;
@@ -112,7 +113,7 @@ pub fn swarm(args: &SwarmArgs) -> anyhow::Result<()> {
     }
 
     let stop = reckon_kit::signals::StopFlag::install()?;
-    let mut swarm = Swarm::new(args.silence_ms.max(1) * 1_000_000);
+    let mut swarm = Swarm::new(reckon_ipc_types::time::ms_to_ns(args.silence_ms.max(1)));
     let refresh = Duration::from_millis(args.refresh_ms.clamp(20, 60_000));
     let started = Instant::now();
     let mut next_refresh = started + refresh;
