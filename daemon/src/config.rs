@@ -429,9 +429,88 @@ fn topological_order(config: &DaemonConfig) -> Result<Vec<String>, Vec<String>> 
     Ok(order)
 }
 
+/// What the file allows but will not work, said by `reckond --check` and at the start
+/// without refusing the file. Today: a bridge that starts with the stack (in the file, or by
+/// `enabled_extra`, the `--enable` list) with no way to its certificate: no `[bridge] fleet`,
+/// no `insecure`, no `--fleet`/`--insecure` in its args and no `RECKON_FLEET` or
+/// `RECKON_ZENOH_INSECURE` in its environment or (`told_by_env`) the daemon's. It would refuse
+/// to start ("no fleet").
+pub fn warnings(config: &DaemonConfig, enabled_extra: &[String], told_by_env: bool) -> Vec<String> {
+    let bridge = config.bridge.as_ref();
+    let has_fleet = bridge.is_some_and(|table| table.contains_key("fleet"));
+    let insecure = bridge
+        .and_then(|table| table.get("insecure"))
+        .and_then(toml::Value::as_bool)
+        .unwrap_or(false);
+    if has_fleet || insecure || told_by_env {
+        return Vec::new();
+    }
+    config
+        .services
+        .iter()
+        .filter(|(name, service)| {
+            let is_bridge = service.command.rsplit('/').next() == Some("reckon-bridge");
+            let starts = service.enabled || enabled_extra.iter().any(|e| e == *name);
+            let told = service
+                .args
+                .iter()
+                .any(|a| a == "--fleet" || a.starts_with("--fleet=") || a == "--insecure")
+                || service.env.contains_key("RECKON_FLEET")
+                || service.env.contains_key("RECKON_ZENOH_INSECURE");
+            is_bridge && starts && !told
+        })
+        .map(|(name, _)| {
+            format!(
+                "services.{name}: the bridge starts with the stack but has no fleet ([bridge] fleet, --fleet or RECKON_FLEET) and is not insecure: it will refuse to start; make one with `reckon fleet init DIR` and `reckon fleet issue robot ID`, or use `reckon up --bridge` for a dev fleet"
+            )
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_bridge_that_starts_without_a_fleet_is_pointed_out() {
+        let warned = |text: &str, extra: &[&str]| {
+            let config: DaemonConfig =
+                reckon_kit::config::parse::<DaemonConfig>(Path::new("test.toml"), text).unwrap();
+            let extra: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+            warnings(&config, &extra, false).len()
+        };
+        let bridge = "[services.bridge]\ncommand = \"reckon-bridge\"\n";
+        assert_eq!(warned(bridge, &[]), 1);
+        assert_eq!(warned(&format!("{bridge}enabled = false\n"), &[]), 0);
+        assert_eq!(
+            warned(&format!("{bridge}enabled = false\n"), &["bridge"]),
+            1
+        );
+        assert_eq!(
+            warned(
+                &format!("{bridge}args = [\"--fleet\", \"/etc/reckon/fleet\"]\n"),
+                &[]
+            ),
+            0
+        );
+        assert_eq!(
+            warned(
+                &format!("[bridge]\nfleet = \"/etc/reckon/fleet\"\n\n{bridge}"),
+                &[]
+            ),
+            0
+        );
+        assert_eq!(
+            warned(&format!("[bridge]\ninsecure = true\n\n{bridge}"), &[]),
+            0
+        );
+        // The shipped configurations: the simulator's bridge is off, the robot's has a fleet.
+        for file in ["../config/sim.toml", "../config/robot.toml"] {
+            let text =
+                std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join(file)).unwrap();
+            assert_eq!(warned(&text, &[]), 0, "{file}");
+        }
+    }
 
     fn check(text: &str) -> Result<Validated, String> {
         let path = Path::new("test.toml");

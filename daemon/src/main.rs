@@ -72,6 +72,17 @@ fn main() {
             std::process::exit(2);
         }
     };
+    // What the bridge reads from the environment it inherits.
+    let told_by_env = std::env::var_os("RECKON_FLEET").is_some()
+        || std::env::var("RECKON_ZENOH_INSECURE")
+            .is_ok_and(|v| matches!(v.as_str(), "1" | "true" | "yes" | "on"));
+    for warning in reckond::config::warnings(&config.config, &args.enable, told_by_env) {
+        if args.check {
+            eprintln!("reckond: warning: {warning}");
+        } else {
+            tracing::warn!("{warning}");
+        }
+    }
     if args.check {
         println!(
             "{}: ok ({} services: {})",
