@@ -200,6 +200,21 @@ impl Odometer {
     }
 }
 
+/// A compass sample from a line's heading (clockwise from north, degrees): yaw
+/// counter-clockwise from east, with a 5° standard deviation, uncalibrated.
+pub fn compass_from_heading(heading_deg: f64) -> reckon_ipc_types::Compass {
+    let yaw = std::f64::consts::FRAC_PI_2 - heading_deg.to_radians();
+    reckon_ipc_types::Compass {
+        yaw_rad: yaw.sin().atan2(yaw.cos()),
+        heading_deg: heading_deg.rem_euclid(360.0) as f32,
+        yaw_variance_rad2: (5.0f32).to_radians().powi(2),
+        field_norm_ratio: 1.0,
+        valid: 1,
+        flags: reckon_ipc_types::compass_flags::UNCALIBRATED,
+        ..reckon_ipc_types::Compass::default()
+    }
+}
+
 /// Difference of two readings of a counter that wraps at `modulus` (2^16, 2^32, or 0 = none).
 pub fn wrapped_delta(current: i64, previous: i64, modulus: u64) -> i64 {
     if modulus == 0 {

@@ -152,6 +152,137 @@ impl DriveArbiter {
     }
 }
 
+/// Something the command thread says once, when it starts to hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Notice {
+    /// No command within the dead-man timeout: the wheels stop.
+    DeadMan,
+    /// The last command's validity passed: the wheels stop.
+    Expired,
+    /// A wheel dropped: the wheels stop.
+    WheelDrop,
+    /// The dead-man ran out with no controller left: the driver latched the safe stop itself.
+    OwnLatch,
+}
+
+/// A change of the daemon's safe-stop latch as the command thread sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LatchChange {
+    /// The daemon latched it: wheels stopped, commands ignored.
+    Latched,
+    /// The daemon cleared it (and the driver's own latch with it).
+    Cleared,
+}
+
+/// What the command thread does after a wake-up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Step {
+    /// Drive Direct (left, right) to write, when it differs from what the robot has.
+    pub send: Option<(i16, i16)>,
+    /// Why the wheels now do what they do, when that changed.
+    pub notice: Option<Notice>,
+    /// The safe stop is latched (stamped on the sensor frames).
+    pub latched: bool,
+}
+
+/// The command thread's decisions around a [`DriveArbiter`]: what to write and when to wake,
+/// each new command written even when unchanged (so the robot hears from the driver at the
+/// command rate), a changed speed written until a write succeeds.
+#[derive(Debug, Clone)]
+pub struct Commander {
+    arbiter: DriveArbiter,
+    last_sent: Option<(i16, i16)>,
+    last_reason: DriveReason,
+}
+
+impl Commander {
+    /// Stops the wheels `dead_man_ns` after the last command.
+    pub fn new(dead_man_ns: u64) -> Self {
+        Self {
+            arbiter: DriveArbiter::new(dead_man_ns),
+            last_sent: None,
+            last_reason: DriveReason::NoCommand,
+        }
+    }
+
+    /// The arbitration state.
+    pub fn arbiter(&self) -> &DriveArbiter {
+        &self.arbiter
+    }
+
+    /// A command arrived at `now_ns`.
+    pub fn on_command(&mut self, command: &WheelSpeedCommand, now_ns: u64) {
+        self.arbiter.on_command(command, now_ns);
+        self.last_sent = None;
+    }
+
+    /// The daemon's latch sample.
+    pub fn on_latch(&mut self, latched: bool, cleared_at_ns: u64) -> Option<LatchChange> {
+        let was_latched = self.arbiter.latched();
+        self.arbiter.on_latch(latched, cleared_at_ns);
+        if latched && !was_latched {
+            Some(LatchChange::Latched)
+        } else if was_latched && !self.arbiter.latched() {
+            Some(LatchChange::Cleared)
+        } else {
+            None
+        }
+    }
+
+    /// How long to wait from `now_ns`: until just after the current command stops being
+    /// followed, at most `longest_ns` (the heartbeat period).
+    pub fn wait_ns(&self, now_ns: u64, longest_ns: u64) -> u64 {
+        const PAST_DEADLINE_NS: u64 = reckon_ipc_types::time::NS_PER_MS;
+        self.arbiter
+            .next_deadline_ns()
+            .map(|deadline| deadline.saturating_sub(now_ns))
+            .filter(|ns| *ns > 0)
+            .map_or(longest_ns, |ns| {
+                ns.saturating_add(PAST_DEADLINE_NS).min(longest_ns)
+            })
+    }
+
+    /// The decision at `now_ns`, with the robot's wheel-drop state, the number of processes
+    /// publishing commands, and whether a daemon supervises (it publishes the latch).
+    pub fn step(
+        &mut self,
+        now_ns: u64,
+        wheel_dropped: bool,
+        command_publishers: usize,
+        supervised: bool,
+    ) -> Step {
+        let mut notice = None;
+        self.arbiter.on_wheel_drop(wheel_dropped);
+        if self.arbiter.wheel_speeds(now_ns).2 == DriveReason::DeadMan && !self.arbiter.latched() {
+            self.arbiter
+                .on_orphaned(now_ns, command_publishers, supervised);
+            if self.arbiter.own_latch() {
+                notice = Some(Notice::OwnLatch);
+            }
+        }
+        let (left, right, reason) = self.arbiter.wheel_speeds(now_ns);
+        if reason != self.last_reason {
+            notice = notice.or(match reason {
+                DriveReason::DeadMan => Some(Notice::DeadMan),
+                DriveReason::Expired => Some(Notice::Expired),
+                DriveReason::WheelDrop => Some(Notice::WheelDrop),
+                _ => None,
+            });
+            self.last_reason = reason;
+        }
+        Step {
+            send: (self.last_sent != Some((left, right))).then_some((left, right)),
+            notice,
+            latched: self.arbiter.latched(),
+        }
+    }
+
+    /// The robot took the speeds of the last step.
+    pub fn sent(&mut self, speeds: (i16, i16)) {
+        self.last_sent = Some(speeds);
+    }
+}
+
 /// A change of the serial link's state ([`LinkMonitor`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LinkChange {
@@ -232,6 +363,99 @@ mod tests {
     }
 
     const MS: u64 = reckon_ipc_types::time::NS_PER_MS;
+
+    #[test]
+    fn the_commander_writes_each_new_command_and_a_changed_speed_until_it_is_taken() {
+        let mut commander = Commander::new(500 * MS);
+        let step = commander.step(0, false, 1, true);
+        assert_eq!(step.send, Some((0, 0)), "the first wake writes a stop");
+        commander.sent((0, 0));
+        assert_eq!(commander.step(MS, false, 1, true).send, None);
+        commander.on_command(&command(100, 120, 0), 2 * MS);
+        let step = commander.step(2 * MS, false, 1, true);
+        assert_eq!(step.send, Some((100, 120)));
+        // Not taken (the port was closed): asked again.
+        assert_eq!(
+            commander.step(3 * MS, false, 1, true).send,
+            Some((100, 120))
+        );
+        commander.sent((100, 120));
+        assert_eq!(commander.step(4 * MS, false, 1, true).send, None);
+        // The same command again is written again.
+        commander.on_command(&command(100, 120, 0), 5 * MS);
+        assert_eq!(
+            commander.step(5 * MS, false, 1, true).send,
+            Some((100, 120))
+        );
+    }
+
+    #[test]
+    fn the_commander_says_once_why_the_wheels_stop() {
+        let mut commander = Commander::new(500 * MS);
+        commander.on_command(&command(100, 100, 0), 0);
+        assert_eq!(commander.step(0, false, 1, true).notice, None);
+        let step = commander.step(501 * MS, false, 1, true);
+        assert_eq!(
+            (step.send, step.notice),
+            (Some((0, 0)), Some(Notice::DeadMan))
+        );
+        assert_eq!(commander.step(600 * MS, false, 1, true).notice, None);
+        commander.on_command(&command(100, 100, 700 * MS), 650 * MS);
+        assert_eq!(commander.step(650 * MS, false, 1, true).notice, None);
+        assert_eq!(
+            commander.step(701 * MS, false, 1, true).notice,
+            Some(Notice::Expired)
+        );
+        commander.on_command(&command(100, 100, 0), 710 * MS);
+        let step = commander.step(711 * MS, true, 1, true);
+        assert_eq!(
+            (step.send, step.notice),
+            (Some((0, 0)), Some(Notice::WheelDrop))
+        );
+    }
+
+    #[test]
+    fn the_commander_latches_itself_once_when_the_controller_is_gone() {
+        let mut commander = Commander::new(500 * MS);
+        commander.on_command(&command(100, 100, 0), 0);
+        commander.step(0, false, 1, true);
+        let step = commander.step(501 * MS, false, 0, true);
+        assert_eq!(step.notice, Some(Notice::OwnLatch));
+        assert!(step.latched);
+        assert_eq!(commander.step(600 * MS, false, 0, true).notice, None);
+        commander.on_command(&command(100, 100, 0), 610 * MS);
+        assert_eq!(commander.step(610 * MS, false, 1, true).send, Some((0, 0)));
+        assert_eq!(commander.arbiter().ignored_while_latched(), 1);
+        // The daemon's clear releases it; the next command drives.
+        assert_eq!(
+            commander.on_latch(false, 700 * MS),
+            Some(LatchChange::Cleared)
+        );
+        commander.on_command(&command(50, 50, 0), 710 * MS);
+        assert_eq!(
+            commander.step(710 * MS, false, 1, true).send,
+            Some((50, 50))
+        );
+        // Unsupervised (no daemon): never latched by itself.
+        let mut alone = Commander::new(500 * MS);
+        alone.on_command(&command(100, 100, 0), 0);
+        assert_eq!(
+            alone.step(501 * MS, false, 0, false).notice,
+            Some(Notice::DeadMan)
+        );
+    }
+
+    #[test]
+    fn the_commander_wakes_just_after_the_deadline_or_at_the_heartbeat() {
+        let heartbeat_ns = 100 * MS;
+        let mut commander = Commander::new(500 * MS);
+        assert_eq!(commander.wait_ns(0, heartbeat_ns), heartbeat_ns);
+        commander.on_command(&command(100, 100, 30 * MS), 0);
+        assert_eq!(commander.wait_ns(10 * MS, heartbeat_ns), 21 * MS);
+        assert_eq!(commander.wait_ns(40 * MS, heartbeat_ns), heartbeat_ns);
+        assert_eq!(commander.on_latch(true, 0), Some(LatchChange::Latched));
+        assert_eq!(commander.on_latch(true, 0), None);
+    }
 
     #[test]
     fn a_latched_safe_stop_ignores_and_counts_commands_until_cleared_and_commanded_anew() {

@@ -1,0 +1,135 @@
+//! The command thread (I/O): waits on a WaitSet for wheel commands, the daemon's safe-stop
+//! latch, the dead-man deadline and the heartbeat tick, and writes Drive Direct as the
+//! [`Commander`] decides.
+
+use crate::core::{Commander, LatchChange, Notice};
+use crate::frames::LatchStamp;
+use crate::oi;
+use crate::port::Shared;
+use iceoryx2::prelude::*;
+use reckon_config::serial::SerialConfig;
+use reckon_ipc_types::{SafeStop, WheelSpeedCommand, heartbeat_state, link_state, registry};
+use reckon_kit::heartbeat::HEARTBEAT_PERIOD;
+use reckon_kit::topic::SubscriberOptions;
+use reckon_kit::{HeartbeatPublisher, IpcNode, TopicSubscriber};
+use std::time::Duration;
+
+/// Runs until SIGTERM/SIGINT; returns the heartbeat for the final STOPPING beat.
+pub fn run(
+    node: &IpcNode,
+    config: &SerialConfig,
+    shared: &Shared,
+) -> anyhow::Result<HeartbeatPublisher> {
+    let commands = TopicSubscriber::<WheelSpeedCommand>::new(
+        node,
+        registry::WHEEL_SPEEDS,
+        SubscriberOptions::LATEST,
+    )?;
+    // The daemon's safe-stop latch (its latest state comes from the history on connect).
+    let latch =
+        TopicSubscriber::<SafeStop>::new(node, registry::SAFE_STOP, SubscriberOptions::LATEST)?;
+    let mut heartbeat = HeartbeatPublisher::new(node, "serial-driver")?;
+    let mut commander = Commander::new(reckon_ipc_types::time::ms_to_ns(config.dead_man_ms));
+
+    let waitset = node.waitset()?;
+    let command_guard = waitset
+        .attach_deadline(
+            commands.listener(),
+            Duration::from_millis(config.dead_man_ms),
+        )
+        .map_err(|e| anyhow::anyhow!("attach commands: {e}"))?;
+    let tick = waitset
+        .attach_interval(HEARTBEAT_PERIOD)
+        .map_err(|e| anyhow::anyhow!("attach tick: {e}"))?;
+    let latch_guard = waitset
+        .attach_notification(latch.listener())
+        .map_err(|e| anyhow::anyhow!("attach latch: {e}"))?;
+    // Every port of both threads is open; a standby waits here until promoted, then the
+    // reader opens the serial port.
+    shared.start.wait();
+    reckon_kit::standby::hold(&mut heartbeat)?;
+    shared.start.wait();
+    let mut failure: Option<anyhow::Error> = None;
+    let longest_ns = HEARTBEAT_PERIOD.as_nanos() as u64;
+
+    loop {
+        // Wake for a command, the heartbeat tick, or the moment the current command stops
+        // being followed (its validity or the dead-man), whichever comes first.
+        let timeout =
+            Duration::from_nanos(commander.wait_ns(reckon_kit::monotonic_ns(), longest_ns));
+        let result = waitset.wait_and_process_once_with_timeout(
+            |id| {
+                let now = reckon_kit::monotonic_ns();
+                // The latch first: a command that arrives with it is already ignored.
+                if id.has_event_from(&latch_guard) || id.has_event_from(&tick) {
+                    let drained = latch.drain(|sample| {
+                        match commander.on_latch(sample.latched == 1, sample.cleared_at_ns) {
+                            Some(LatchChange::Latched) => tracing::warn!(
+                                "safe stop latched by the daemon ({} failed): wheels stopped, commands ignored",
+                                sample.cause.as_str()
+                            ),
+                            Some(LatchChange::Cleared) => {
+                                tracing::info!("safe stop cleared by the daemon")
+                            }
+                            None => {}
+                        }
+                    });
+                    if let Err(error) = drained {
+                        failure = Some(error);
+                        return CallbackProgression::Stop;
+                    }
+                }
+                if id.has_event_from(&command_guard)
+                    && let Err(error) =
+                        commands.drain(|command| commander.on_command(command, now))
+                {
+                    failure = Some(error);
+                    return CallbackProgression::Stop;
+                }
+                if id.has_event_from(&tick) {
+                    let state = match shared.link() {
+                        link_state::UP => heartbeat_state::RUNNING,
+                        _ => heartbeat_state::DEGRADED,
+                    };
+                    heartbeat.beat_or_warn(state);
+                }
+                CallbackProgression::Continue
+            },
+            timeout,
+        );
+        if let Some(error) = failure.take() {
+            return Err(error);
+        }
+        let step = commander.step(
+            reckon_kit::monotonic_ns(),
+            shared.wheel_dropped(),
+            commands.publisher_count(),
+            latch.publisher_count() > 0,
+        );
+        shared.set_latch_stamp(LatchStamp {
+            latched: step.latched,
+            commands_ignored: commander.arbiter().ignored_while_latched(),
+        });
+        match step.notice {
+            Some(Notice::DeadMan) => tracing::warn!(
+                "no wheel command for {} ms: stopping the wheels",
+                config.dead_man_ms
+            ),
+            Some(Notice::Expired) => tracing::info!("wheel command expired: stopping the wheels"),
+            Some(Notice::WheelDrop) => tracing::warn!("wheel drop: wheels stopped"),
+            Some(Notice::OwnLatch) => tracing::warn!(
+                "no wheel command for {} ms and no controller left: safe stop latched until the daemon starts one",
+                config.dead_man_ms
+            ),
+            None => {}
+        }
+        if let Some((left, right)) = step.send
+            && shared.write(oi::drive_direct(left, right).as_slice())
+        {
+            commander.sent((left, right));
+        }
+        if !reckon_kit::node::keep_running(result)? {
+            return Ok(heartbeat);
+        }
+    }
+}
