@@ -218,3 +218,81 @@ fn wheels_stop_within_the_dead_man_timeout_after_commands_stop() {
         ms_after(stopped)
     );
 }
+
+/// The seed paper's Arduino lines (`heading,left,right`, AVR `int` counters that wrap at
+/// 2^16) written into a real pty: the driver publishes the wrapped counts as the Create's
+/// encoder registers and the heading as a compass sample, and counts a garbage line as bad.
+#[test]
+fn the_papers_ascii_lines_become_encoder_registers_and_compass_headings() {
+    use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
+    let harness = Harness::new("serial_ascii", Duration::from_secs(90));
+    let pair = nix::pty::openpty(None, None).expect("openpty");
+    let mut termios = tcgetattr(&pair.slave).expect("tcgetattr");
+    cfmakeraw(&mut termios);
+    tcsetattr(&pair.slave, SetArg::TCSANOW, &termios).expect("tcsetattr");
+    let slave = nix::unistd::ttyname(&pair.slave).expect("ttyname");
+    let mut driver = harness.command("reckon-serial-driver");
+    driver.arg("--port").arg(&slave).args(["--input", "ascii"]);
+    harness.spawn(driver);
+    let node = harness.node("test");
+    let sensors = everything::<Create2Sensors>(&node, registry::CREATE2_SENSORS);
+    let compass = everything::<reckon_ipc_types::Compass>(&node, registry::COMPASS_HEADING);
+
+    // Lines until the driver has the port open and reports the link up; the left counter
+    // steps +10000, so it wraps as an AVR int every few lines, the right one steps -20.
+    let line = |index: i64| {
+        let left = (10_000 * index + 32_768).rem_euclid(65_536) - 32_768;
+        format!("45.0,{left},{}\n", -20 * index)
+    };
+    let mut index = 0i64;
+    let mut first: Option<Create2Sensors> = None;
+    let write = |text: &str| {
+        let _ = nix::unistd::write(&pair.master, text.as_bytes());
+    };
+    let up = wait_until(Duration::from_secs(10), || {
+        write(&line(index));
+        index += 1;
+        std::thread::sleep(Duration::from_millis(15));
+        first = all_of(&sensors).last().copied().or(first);
+        first.is_some_and(|s| s.link_state == link_state::UP)
+    });
+    assert!(up, "the driver never reported the link up");
+    std::thread::sleep(Duration::from_millis(100));
+    let first = all_of(&sensors).last().copied().or(first).unwrap();
+    let _ = all_of(&compass);
+    write("12,34\n");
+    for _ in 0..20 {
+        write(&line(index));
+        index += 1;
+        std::thread::sleep(Duration::from_millis(15));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let frames = all_of(&sensors);
+    let last = frames
+        .last()
+        .copied()
+        .expect("frames after the link came up");
+    assert_eq!(frames.len(), 20, "one frame per line");
+    // 20 lines after `first`: +200000 counts left (across three wraps), -400 right.
+    assert_eq!(
+        last.left_encoder_counts,
+        first
+            .left_encoder_counts
+            .wrapping_add((200_000 % 65_536) as u16)
+    );
+    assert_eq!(
+        last.right_encoder_counts,
+        first.right_encoder_counts.wrapping_sub(400)
+    );
+    assert_eq!(last.bad_frames, first.bad_frames + 1, "the garbage line");
+    let headings = all_of(&compass);
+    assert_eq!(headings.len(), 20, "one compass sample per line");
+    let sample = headings.last().unwrap();
+    assert_eq!(sample.valid, 1);
+    assert!((sample.heading_deg - 45.0).abs() < 1e-4);
+    assert!(
+        (sample.yaw_rad - std::f64::consts::FRAC_PI_4).abs() < 1e-9,
+        "heading 45° (north-east) is yaw +45°: {}",
+        sample.yaw_rad
+    );
+}
