@@ -6,8 +6,23 @@ Usage: mcap_check.py FILE... ; prints one JSON object; exits non-zero if a file 
 import json
 import sys
 
+from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+
+# The fields every reckon.DataLoss record has, by its JSON Schema.
+LOSS_FIELDS = {"topic", "publisher", "first_missing", "last_missing", "count"}
+
+
+class JsonDecoderFactory(McapDecoderFactory):
+    """The logger's loss records are JSON messages with a jsonschema schema."""
+
+    def decoder_for(self, message_encoding, schema):
+        if message_encoding != "json" or schema is None or schema.encoding != "jsonschema":
+            return None
+        required = set(json.loads(schema.data)["required"])
+        assert required == LOSS_FIELDS, f"the {schema.name} schema requires {required}"
+        return json.loads
 
 counts = {}
 decoded_ok = {}
@@ -16,10 +31,11 @@ gaps = {}
 setpoints = []
 poses_in_frame = 0
 logs = []
+losses = []
 files = []
 for path in sorted(sys.argv[1:]):
     with open(path, "rb") as stream:
-        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        reader = make_reader(stream, decoder_factories=[DecoderFactory(), JsonDecoderFactory()])
         summary = reader.get_summary()
         files.append({"path": path, "messages": summary.statistics.message_count if summary and summary.statistics else None})
         for schema, channel, message, decoded in reader.iter_decoded_messages():
@@ -44,6 +60,12 @@ for path in sorted(sys.argv[1:]):
                 poses_in_frame += 1
             if schema.name == "foxglove_msgs/msg/Log":
                 logs.append(decoded.message)
+            if schema.name == "reckon.DataLoss":
+                assert set(decoded) == LOSS_FIELDS, decoded
+                assert decoded["count"] == decoded["last_missing"] - decoded["first_missing"] + 1
+                assert len(decoded["publisher"]) == 16 and int(decoded["publisher"], 16) >= 0
+                losses.append(decoded)
 
 print(json.dumps({"files": files, "counts": counts, "decoded": decoded_ok, "gaps": gaps,
-                  "setpoints": setpoints, "poses_in_frame": poses_in_frame, "logs": logs[-20:]}))
+                  "setpoints": setpoints, "poses_in_frame": poses_in_frame, "logs": logs[-20:],
+                  "losses": losses}))

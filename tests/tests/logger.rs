@@ -87,6 +87,88 @@ fn an_independent_reader_decodes_every_message_as_it_was_published() {
     assert_eq!(report["counts"], report["decoded"], "every message decoded");
 }
 
+/// A logger that falls behind (stopped here with SIGSTOP while setpoints flood its queue)
+/// loses the oldest samples; it records the loss as a structured `reckon.DataLoss` record,
+/// which `reckon log check` and the independent reader both read back as data.
+#[test]
+fn a_loss_the_logger_could_not_avoid_is_recorded_as_data_and_checked() {
+    use nix::sys::signal::Signal;
+    let harness = Harness::new("logger_loss", Duration::from_secs(120));
+    let dir = harness.dir.join("mcap");
+    let mut logger = harness.command("reckon-logger");
+    logger.args(["--dir", &dir.display().to_string()]);
+    let logger = harness.spawn(logger);
+    let node = harness.node("test");
+    let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT).unwrap();
+    let subscribed = wait_until(Duration::from_secs(10), || {
+        use iceoryx2::service::port_factory::PortFactory;
+        reckon_kit::topic::pubsub_service::<HeadingSetpoint>(
+            &node,
+            registry::SETPOINT,
+            reckon_kit::topic::Access::OpenOnly,
+        )
+        .is_ok_and(|s| s.dynamic_config().number_of_subscribers() > 0)
+    });
+    assert!(subscribed, "the logger never subscribed");
+    let mut publish = |count: u64| {
+        for _ in 0..count {
+            setpoints
+                .publish(HeadingSetpoint::default(), monotonic_ns())
+                .unwrap();
+        }
+    };
+    publish(5);
+    std::thread::sleep(Duration::from_millis(500));
+    harness.signal(logger, Signal::SIGSTOP);
+    // Far more than the logger's queue holds: the oldest of these are lost.
+    let flood = 4 * reckon_kit::topic::max_buffer_size(registry::SETPOINT) as u64;
+    publish(flood);
+    harness.signal(logger, Signal::SIGCONT);
+    std::thread::sleep(Duration::from_millis(500));
+    publish(5);
+    std::thread::sleep(Duration::from_millis(500));
+    harness.signal(logger, Signal::SIGTERM);
+    assert!(
+        harness
+            .wait_exit(logger, Duration::from_secs(10))
+            .is_some_and(|s| s.success()),
+        "the logger ends cleanly on SIGTERM"
+    );
+
+    let report = check_files(&harness, &dir);
+    let losses = report["losses"].as_array().unwrap();
+    assert_eq!(losses.len(), 1, "one loss record: {report}");
+    let loss = &losses[0];
+    assert_eq!(loss["topic"], "control/setpoint");
+    let gaps = report["gaps"]["/control/setpoint"].as_array().unwrap();
+    assert_eq!(gaps.len(), 1, "{report}");
+    // The reader's own gap (last seen, next seen) is the record's range.
+    assert_eq!(loss["first_missing"], gaps[0][0].as_u64().unwrap() + 1);
+    assert_eq!(loss["last_missing"], gaps[0][1].as_u64().unwrap() - 1);
+    let lost = loss["count"].as_u64().unwrap();
+    assert!(lost >= flood / 2 && lost < flood, "lost {lost} of {flood}");
+    assert_eq!(
+        report["counts"]["/control/setpoint"],
+        5 + 5 + flood - lost,
+        "every setpoint is either recorded or in the loss record"
+    );
+
+    let files: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path().display().to_string())
+        .collect();
+    let mut args = vec!["log", "check", "--json"];
+    args.extend(files.iter().map(String::as_str));
+    let (ok, stdout, stderr) = harness.reckon(&args);
+    assert!(ok, "every missing sample is recorded: {stdout} {stderr}");
+    let check: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(check["gaps"].as_array().unwrap().len(), 1, "{check}");
+    assert_eq!(check["gaps"][0]["recorded"], true);
+    assert_eq!(check["gaps"][0]["first_missing"], loss["first_missing"]);
+    assert_eq!(check["gaps"][0]["last_missing"], loss["last_missing"]);
+}
+
 #[test]
 fn three_sigkills_of_the_logger_in_a_30_s_run_leave_no_sequence_gap() {
     let harness = Harness::new("logger_sigkill", Duration::from_secs(180));

@@ -2,7 +2,7 @@
 //! sequence gaps explicitly, adds the Foxglove views, flushes every second, rotates.
 
 use crate::cdr::{self, CdrWriter};
-use crate::files::{ActiveFile, FileOptions, LastSeen};
+use crate::files::{ActiveFile, DataLoss, FileOptions, LastSeen};
 use crate::truth::ErrorTracker;
 use reckon_ipc_types::{SampleHeader, Topic, registry};
 use std::collections::HashMap;
@@ -146,12 +146,9 @@ impl Recorder {
         };
         let mut result = file.write_sample(topic, payload, header, origin, &mut self.buffer);
         if let Some((first, last)) = gap {
-            let missing = last - first + 1;
-            self.stats.lost += missing;
-            let message = format!(
-                "data loss: {missing} samples of {} missing (sequence {first} to {last})",
-                topic.name
-            );
+            let loss = DataLoss::new(topic.name, origin, first, last);
+            self.stats.lost += loss.count;
+            let message = loss.message();
             tracing::error!("{message}");
             cdr::log(
                 &mut self.cdr,
@@ -161,7 +158,8 @@ impl Recorder {
                 "reckon-logger",
             );
             result = result
-                .and_then(|_| file.write_cdr(file.channels.log, header.published_ns, &self.cdr));
+                .and_then(|_| file.write_cdr(file.channels.log, header.published_ns, &self.cdr))
+                .and_then(|_| file.write_loss(&loss, header.published_ns));
         }
         // Foxglove views.
         if matches!(topic.name, "odometry/fused" | "odometry/dead_reckoning")
