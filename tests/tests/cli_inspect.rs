@@ -165,3 +165,102 @@ fn hz_measures_the_simulators_66_hz_truth_without_gaps() {
     assert_eq!(report["gaps"], 0, "{report}");
     assert!(report["samples"].as_u64().unwrap() > 60);
 }
+
+/// `--history` prints what the publisher still holds, oldest first, before anything new;
+/// `--wake` (a listener per sample) prints the same samples as the default timer.
+#[test]
+fn echo_history_and_wake_print_the_held_samples_in_order() {
+    use reckon_ipc_types::{HeadingSetpoint, registry};
+    let harness = Harness::new("echo_history", Duration::from_secs(60));
+    let node = harness.node("stack");
+    let mut publisher =
+        reckon_kit::TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT).unwrap();
+    for i in 1..=10u32 {
+        let sample = HeadingSetpoint {
+            speed_mm_s: f64::from(i),
+            ..HeadingSetpoint::default()
+        };
+        publisher
+            .publish(sample, reckon_kit::monotonic_ns())
+            .unwrap();
+    }
+    for wake in [false, true] {
+        let mut args = vec![
+            "echo",
+            "control/setpoint",
+            "--history",
+            "--json",
+            "-n",
+            "4",
+            "--timeout-s",
+            "2",
+        ];
+        if wake {
+            args.push("--wake");
+        }
+        let mut echo = harness.command("reckon");
+        echo.args(&args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped());
+        let mut child = echo.spawn().unwrap();
+        // An idle publisher hands its history to a new subscriber at its next send or
+        // connection update (as the daemon's event publisher does on its tick).
+        let waited = reckon_tests::wait_until(Duration::from_secs(10), || {
+            publisher.update_connections();
+            child.try_wait().unwrap().is_some()
+        });
+        assert!(waited, "echo ended");
+        let output = child.wait_with_output().unwrap();
+        let stdout = String::from_utf8_lossy(&output.stdout);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(output.status.success(), "--wake {wake}: {stderr}");
+        let speeds: Vec<f64> = stdout
+            .lines()
+            .map(|l| {
+                serde_json::from_str::<serde_json::Value>(l).unwrap()["speed_mm_s"]
+                    .as_f64()
+                    .unwrap()
+            })
+            .collect();
+        assert_eq!(speeds, [1.0, 2.0, 3.0, 4.0], "--wake {wake}");
+    }
+    // Without --history nothing old is printed: it times out on a silent publisher.
+    let (ok, _, stderr) = harness.reckon(&["echo", "control/setpoint", "--timeout-s", "0.5"]);
+    assert!(
+        !ok && stderr.contains("no sample on control/setpoint"),
+        "{stderr}"
+    );
+}
+
+/// A reader that closes the pipe (`reckon echo … | head -n 2`) ends echo quietly, exit 0.
+#[test]
+fn echo_into_a_closed_pipe_ends_quietly() {
+    use std::io::{BufRead, BufReader};
+    let harness = Harness::new("echo_pipe", Duration::from_secs(60));
+    let _stack = harness.node("stack");
+    let mut publisher = harness.command("reckon");
+    publisher.args(["pub", "control/setpoint", "{}", "--rate", "100"]);
+    harness.spawn(publisher);
+    let mut echo = harness.command("reckon");
+    echo.args(["echo", "control/setpoint", "--timeout-s", "10"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    let mut child = echo.spawn().unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    for _ in 0..2 {
+        assert!(lines.next().is_some_and(|l| l.is_ok()));
+    }
+    drop(lines);
+    let output = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    // Killed by SIGPIPE like any Unix tool (the CLI restores its default), or ended at the
+    // write error: either way quietly.
+    use std::os::unix::process::ExitStatusExt;
+    assert!(
+        output.status.success() || output.status.signal() == Some(libc::SIGPIPE),
+        "exit {:?}: {stderr}",
+        output.status
+    );
+    assert!(!stderr.contains("Broken pipe"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}

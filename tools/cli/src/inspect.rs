@@ -1,13 +1,15 @@
-//! `reckon list`, `reckon echo`, `reckon pub`.
+//! `reckon list`, `reckon echo`, `reckon hz`, `reckon pub`: here or (`--remote`) on robots over
+//! the network; echo and hz run over [`crate::watch`].
 
+use crate::remote::Remote;
+use crate::watch::{self, Local};
 use anyhow::{Context, anyhow, bail};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
 use reckon_ipc_types::registry::{self, TopicVisitor};
-use reckon_ipc_types::sequence::SequenceGaps;
 use reckon_ipc_types::{Sample, TOPICS, Topic};
 use reckon_kit::cli::f64_in;
-use reckon_kit::topic::{Access, SubscriberOptions, Watcher, pubsub_service};
+use reckon_kit::topic::{Access, SubscriberOptions, pubsub_service};
 use reckon_kit::{IpcNode, Prefix, TopicPublisher};
 use std::io::Write;
 use std::time::{Duration, Instant};
@@ -139,179 +141,45 @@ pub struct EchoArgs {
 }
 
 struct Echo<'a> {
-    node: &'a IpcNode,
+    prefix: &'a Prefix,
     args: &'a EchoArgs,
 }
 
 impl TopicVisitor for Echo<'_> {
     type Output = anyhow::Result<()>;
     fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
+        let args = self.args;
+        let timeout = Duration::from_secs_f64(args.timeout_s.max(0.001));
+        if let Some(robot) = &args.remote {
+            let mut remote = Remote::subscribe(robot, topic, &args.zenoh)?;
+            return watch::echo::<T>(&mut remote, topic, args.json, args.count, timeout);
+        }
+        let node = tool_node(self.prefix, "echo")?;
         let options = SubscriberOptions {
             buffer_size: reckon_kit::topic::max_buffer_size(topic),
-            history: if self.args.history {
-                topic.history_depth
-            } else {
-                0
-            },
+            history: if args.history { topic.history_depth } else { 0 },
         };
-        let timeout = Duration::from_secs_f64(self.args.timeout_s.max(0.001));
         // Like `ros2 topic echo`, wait (up to the timeout) for the topic to appear: a tool
         // started together with the stack should not fail for being a few ms early.
         let appear_by = Instant::now() + timeout;
-        let subscriber = loop {
-            match Watcher::<T>::open_existing(self.node, topic, options, self.args.wake) {
-                Ok(subscriber) => break subscriber,
+        loop {
+            let echoed = Local::<T>::with(&node, topic, options, args.wake, |source| {
+                watch::echo(source, topic, args.json, args.count, timeout)
+            });
+            match echoed {
                 Err(error) if not_found(&error) && Instant::now() < appear_by => {
                     std::thread::sleep(Duration::from_millis(20))
                 }
-                Err(error) => return Err(open_failure(error, topic, self.node)),
-            }
-        };
-        let waitset = reckon_kit::node::waitset()?;
-        // Woken: the listener with the timeout as its deadline; polled: a timer, the timeout
-        // counted here from the last sample.
-        let woken = match subscriber.listener() {
-            Some(listener) => Some(
-                waitset
-                    .attach_deadline(listener, timeout)
-                    .map_err(|error| anyhow!("attaching the listener: {error:?}"))?,
-            ),
-            None => None,
-        };
-        let timer = match woken {
-            Some(_) => None,
-            None => Some(
-                waitset
-                    .attach_interval(reckon_kit::topic::WATCH_PERIOD)
-                    .map_err(|error| anyhow!("attaching a timer: {error:?}"))?,
-            ),
-        };
-        let mut last_sample = Instant::now();
-        let mut printed = 0u64;
-        let mut out = std::io::stdout().lock();
-        let mut failure: Option<anyhow::Error> = None;
-        let started = Instant::now();
-        let print = |sample: &T, out: &mut std::io::StdoutLock<'_>| -> anyhow::Result<()> {
-            if self.args.json {
-                serde_json::to_writer(&mut *out, sample)?;
-                writeln!(out)?;
-            } else {
-                writeln!(out, "--- {} #{}", topic.name, sample.header().sequence)?;
-                write_readable(out, &serde_json::to_value(sample)?, 0)?;
-            }
-            out.flush()?;
-            Ok(())
-        };
-        // Samples queued before the wait (history) are printed first.
-        let limit = self.args.count.unwrap_or(u64::MAX);
-        subscriber.drain(|sample| {
-            if printed < limit && failure.is_none() {
-                if let Err(error) = print(sample, &mut out) {
-                    failure = Some(error);
-                }
-                printed += 1;
-            }
-        })?;
-        while printed < limit && failure.is_none() {
-            let result = waitset.wait_and_process_once(|id| {
-                let silent = match (&woken, &timer) {
-                    (Some(guard), _) => id.has_missed_deadline(guard),
-                    (None, Some(guard)) => {
-                        id.has_event_from(guard) && last_sample.elapsed() > timeout
-                    }
-                    (None, None) => false,
-                };
-                if silent {
-                    failure = Some(if subscriber.publisher_count() == 0 {
-                        anyhow!(
-                            "no publisher on {} (waited {:.1} s)",
-                            topic.name,
-                            timeout.as_secs_f64()
-                        )
-                    } else {
-                        anyhow!(
-                            "no sample on {} for {:.1} s",
-                            topic.name,
-                            timeout.as_secs_f64()
-                        )
-                    });
-                    return CallbackProgression::Stop;
-                }
-                match subscriber.drain(|sample| {
-                    if printed < limit && failure.is_none() {
-                        if let Err(error) = print(sample, &mut out) {
-                            failure = Some(error);
-                        }
-                        printed += 1;
-                    }
-                }) {
-                    Ok(0) => {}
-                    Ok(_) => last_sample = Instant::now(),
-                    Err(error) => failure = Some(error),
-                }
-                CallbackProgression::Continue
-            });
-            if !reckon_kit::node::keep_running(result)? {
-                break;
-            }
-        }
-        if let Some(error) = failure {
-            // A closed stdout (`| head`) is a normal end for a printing tool.
-            if error
-                .downcast_ref::<std::io::Error>()
-                .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
-            {
-                return Ok(());
-            }
-            return Err(error);
-        }
-        tracing::debug!("echo printed {printed} samples in {:?}", started.elapsed());
-        Ok(())
-    }
-}
-
-pub fn write_readable(
-    out: &mut impl Write,
-    value: &serde_json::Value,
-    indent: usize,
-) -> std::io::Result<()> {
-    if let serde_json::Value::Object(map) = value {
-        for (key, value) in map {
-            match value {
-                serde_json::Value::Object(_) => {
-                    writeln!(out, "{:indent$}{key}:", "", indent = indent)?;
-                    write_readable(out, value, indent + 2)?;
-                }
-                serde_json::Value::Array(items) if items.iter().any(|v| v.is_object()) => {
-                    writeln!(out, "{:indent$}{key}:", "", indent = indent)?;
-                    for (index, item) in items.iter().enumerate() {
-                        writeln!(out, "{:indent$}- [{index}]", "", indent = indent + 2)?;
-                        write_readable(out, item, indent + 4)?;
-                    }
-                }
-                other => writeln!(out, "{:indent$}{key}: {other}", "", indent = indent)?,
+                Err(error) => return Err(open_failure(error, topic, &node)),
+                Ok(()) => return Ok(()),
             }
         }
     }
-    Ok(())
 }
 
 pub fn echo(prefix: &Prefix, args: &EchoArgs) -> anyhow::Result<()> {
     let topic = find_topic(&args.topic)?;
-    if let Some(robot) = &args.remote {
-        return registry::visit(
-            topic,
-            crate::remote::Echo {
-                robot,
-                json: args.json,
-                count: args.count,
-                timeout: Duration::from_secs_f64(args.timeout_s.max(0.001)),
-                zenoh: &args.zenoh,
-            },
-        );
-    }
-    let node = tool_node(prefix, "echo")?;
-    registry::visit(topic, Echo { node: &node, args })
+    registry::visit(topic, Echo { prefix, args })
 }
 
 #[derive(Debug, clap::Args)]
@@ -431,117 +299,34 @@ pub struct HzArgs {
 }
 
 struct Hz<'a> {
-    node: &'a IpcNode,
+    prefix: &'a Prefix,
     args: &'a HzArgs,
 }
 
 impl TopicVisitor for Hz<'_> {
     type Output = anyhow::Result<()>;
     fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
-        let window = Duration::from_secs_f64(self.args.window_s.clamp(0.1, 3600.0));
-        let subscriber = Watcher::<T>::open_existing(
-            self.node,
-            topic,
-            SubscriberOptions {
-                buffer_size: reckon_kit::topic::max_buffer_size(topic),
-                history: 0,
-            },
-            self.args.wake,
-        )
-        .map_err(|error| open_failure(error, topic, self.node))?;
-        // Periods come from the publishers' stamps, so a reader drained on a timer measures
-        // them as well as one woken per sample.
-        let waitset = reckon_kit::node::waitset()?;
-        let _woken = match subscriber.listener() {
-            Some(listener) => Some(
-                waitset
-                    .attach_notification(listener)
-                    .map_err(|e| anyhow!("{e:?}"))?,
-            ),
-            None => None,
+        let args = self.args;
+        let window = Duration::from_secs_f64(args.window_s.clamp(0.1, 3600.0));
+        if let Some(robot) = &args.remote {
+            let mut remote = Remote::subscribe(robot, topic, &args.zenoh)?;
+            return watch::hz::<T>(&mut remote, topic, window, args.json);
+        }
+        let node = tool_node(self.prefix, "hz")?;
+        let options = SubscriberOptions {
+            buffer_size: reckon_kit::topic::max_buffer_size(topic),
+            history: 0,
         };
-        let _timer = match subscriber.listener() {
-            Some(_) => None,
-            None => Some(
-                waitset
-                    .attach_interval(reckon_kit::topic::WATCH_PERIOD)
-                    .map_err(|e| anyhow!("{e:?}"))?,
-            ),
-        };
-        let mut stamps: Vec<u64> = Vec::new();
-        // Gaps by sequence, per publisher (a restarted publisher is another stream).
-        let mut streams: std::collections::HashMap<u64, SequenceGaps> = Default::default();
-        let end = Instant::now() + window;
-        while Instant::now() < end {
-            let left = end.saturating_duration_since(Instant::now());
-            let result =
-                waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, left);
-            if !reckon_kit::node::keep_running(result)? {
-                break;
-            }
-            subscriber.drain_with_origin(|sample, origin| {
-                let header = sample.header();
-                stamps.push(header.published_ns);
-                streams.entry(origin).or_default().observe(header.sequence);
-            })?;
-        }
-        let gaps: u64 = streams.values().map(SequenceGaps::missing).sum();
-        if stamps.len() < 2 {
-            bail!(
-                "{} samples on {} in {:.1} s: too few to measure a rate",
-                stamps.len(),
-                topic.name,
-                window.as_secs_f64()
-            );
-        }
-        let mut periods_ms: Vec<f64> = stamps
-            .windows(2)
-            .map(|w| (w[1].saturating_sub(w[0])) as f64 / 1e6)
-            .collect();
-        let mean = periods_ms.iter().sum::<f64>() / periods_ms.len() as f64;
-        let jitter = (periods_ms.iter().map(|p| (p - mean).powi(2)).sum::<f64>()
-            / periods_ms.len() as f64)
-            .sqrt();
-        periods_ms.sort_by(|a, b| a.total_cmp(b));
-        let rate = 1000.0 / mean;
-        let (min, max) = (periods_ms[0], periods_ms[periods_ms.len() - 1]);
-        if self.args.json {
-            println!(
-                "{}",
-                serde_json::json!({"topic": topic.name, "samples": stamps.len(), "rate_hz": rate, "min_period_ms": min, "max_period_ms": max, "jitter_ms": jitter, "gaps": gaps})
-            );
-        } else {
-            println!(
-                "{}: {rate:.2} Hz over {} samples (nominal {}), period min {min:.2} ms max {max:.2} ms, jitter (sd) {jitter:.2} ms, {} missing by sequence",
-                topic.name,
-                stamps.len(),
-                if topic.rate_hz > 0.0 {
-                    format!("{:.1} Hz", topic.rate_hz)
-                } else {
-                    "on demand".into()
-                },
-                gaps
-            );
-        }
-        Ok(())
+        Local::<T>::with(&node, topic, options, args.wake, |source| {
+            watch::hz(source, topic, window, args.json)
+        })
+        .map_err(|error| open_failure(error, topic, &node))
     }
 }
 
 pub fn hz(prefix: &Prefix, args: &HzArgs) -> anyhow::Result<()> {
     let topic = find_topic(&args.topic)?;
-    if let Some(robot) = &args.remote {
-        return registry::visit(
-            topic,
-            crate::remote::Hz {
-                robot,
-                window: Duration::from_secs_f64(args.window_s.clamp(0.1, 3600.0)),
-                json: args.json,
-                zenoh: &args.zenoh,
-            },
-        );
-    }
-    let node = tool_node(prefix, "hz")?;
-    registry::visit(topic, Hz { node: &node, args })
+    registry::visit(topic, Hz { prefix, args })
 }
 
 /// True when `error` is a topic that does not exist (yet).

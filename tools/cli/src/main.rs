@@ -14,6 +14,7 @@ mod stack;
 mod svg;
 mod swarm;
 mod top;
+mod watch;
 
 use clap::{Parser, Subcommand};
 use reckon_kit::CommonArgs;

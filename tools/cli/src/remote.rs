@@ -2,6 +2,7 @@
 //! robots reached over Zenoh through their bridges (`reckon/<robot>/<topic>`), from a ground
 //! station or another robot.
 
+use crate::watch::{Arrival, Source};
 use anyhow::{Context, anyhow, bail};
 use reckon_bridge::info::BridgeInfo;
 use reckon_bridge::keys;
@@ -246,8 +247,8 @@ fn bridge_summary(info: &BridgeInfo) -> String {
     text
 }
 
-/// A subscription to one topic of one robot (or of every robot).
-struct Remote {
+/// A subscription to one topic of one robot (or of every robot): a [`Source`] for echo and hz.
+pub struct Remote {
     _session: zenoh::Session,
     key: String,
     subscriber:
@@ -258,7 +259,7 @@ struct Remote {
 }
 
 impl Remote {
-    fn subscribe(robot: &str, topic: &Topic, zenoh: &ZenohArgs) -> anyhow::Result<Self> {
+    pub fn subscribe(robot: &str, topic: &Topic, zenoh: &ZenohArgs) -> anyhow::Result<Self> {
         let robot = selector(robot)?;
         let session = open(zenoh)?;
         let key = keys::topic_key(robot, topic.name);
@@ -307,125 +308,29 @@ impl Remote {
     }
 }
 
-/// `reckon echo TOPIC --remote [ROBOT]`.
-pub struct Echo<'a> {
-    pub robot: &'a str,
-    pub json: bool,
-    pub count: Option<u64>,
-    pub timeout: Duration,
-    pub zenoh: &'a ZenohArgs,
-}
-
-impl TopicVisitor for Echo<'_> {
-    type Output = anyhow::Result<()>;
-    fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
-        let mut remote = Remote::subscribe(self.robot, topic, self.zenoh)?;
-        let limit = self.count.unwrap_or(u64::MAX);
-        let mut printed = 0;
-        let mut out = std::io::stdout().lock();
-        while printed < limit {
-            let Some((robot, value)) = remote.next::<T>(Instant::now() + self.timeout)? else {
-                bail!(
-                    "nothing on {} for {:.1} s (is the topic in the bridge's `out` list? see `reckon list --remote`)",
-                    remote.key,
-                    self.timeout.as_secs_f64()
-                );
-            };
-            let result = (|| -> anyhow::Result<()> {
-                if self.json {
-                    let mut object = serde_json::json!({"robot": robot});
-                    if let (Some(map), serde_json::Value::Object(fields)) =
-                        (object.as_object_mut(), serde_json::to_value(value)?)
-                    {
-                        map.extend(fields);
-                    }
-                    writeln!(out, "{object}")?;
-                } else {
-                    writeln!(
-                        out,
-                        "--- {robot} {} #{}",
-                        topic.name,
-                        value.header().sequence
-                    )?;
-                    crate::inspect::write_readable(&mut out, &serde_json::to_value(value)?, 0)?;
-                }
-                out.flush()?;
-                Ok(())
-            })();
-            if let Err(error) = result {
-                if error
-                    .downcast_ref::<std::io::Error>()
-                    .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
-                {
-                    return Ok(());
-                }
-                return Err(error);
-            }
-            printed += 1;
+impl<T: Sample> Source<T> for Remote {
+    fn wait(
+        &mut self,
+        deadline: Instant,
+        each: &mut dyn FnMut(Arrival<'_, T>),
+    ) -> anyhow::Result<bool> {
+        if let Some((robot, sample)) = self.next::<T>(deadline)? {
+            each(Arrival {
+                robot: Some(&robot),
+                origin: 0,
+                stamp_ns: reckon_kit::monotonic_ns(),
+                sample: &sample,
+            });
         }
-        Ok(())
+        Ok(true)
     }
-}
 
-/// `reckon hz TOPIC --remote [ROBOT]`: the rate each robot's samples arrive at here.
-pub struct Hz<'a> {
-    pub robot: &'a str,
-    pub window: Duration,
-    pub json: bool,
-    pub zenoh: &'a ZenohArgs,
-}
-
-#[derive(Default)]
-struct Arrivals {
-    received_ns: Vec<u64>,
-    gaps: reckon_ipc_types::sequence::SequenceGaps,
-}
-
-impl TopicVisitor for Hz<'_> {
-    type Output = anyhow::Result<()>;
-    fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
-        let mut remote = Remote::subscribe(self.robot, topic, self.zenoh)?;
-        let mut robots: BTreeMap<String, Arrivals> = BTreeMap::new();
-        let end = Instant::now() + self.window;
-        while let Some((id, value)) = remote.next::<T>(end)? {
-            let arrivals = robots.entry(id).or_default();
-            arrivals.received_ns.push(reckon_kit::monotonic_ns());
-            arrivals.gaps.observe(value.header().sequence);
-        }
-        if robots.is_empty() {
-            bail!(
-                "nothing on {} in {:.1} s (is the topic in the bridge's `out` list? see `reckon list --remote`)",
-                remote.key,
-                self.window.as_secs_f64()
-            );
-        }
-        for (id, arrivals) in &robots {
-            let stamps = &arrivals.received_ns;
-            let span_s = if stamps.len() > 1 {
-                (stamps[stamps.len() - 1] - stamps[0]) as f64 / 1e9
-            } else {
-                0.0
-            };
-            let rate = if span_s > 0.0 {
-                (stamps.len() - 1) as f64 / span_s
-            } else {
-                0.0
-            };
-            if self.json {
-                println!(
-                    "{}",
-                    serde_json::json!({"robot": id, "topic": topic.name, "samples": stamps.len(), "rate_hz": rate, "skipped_by_sequence": arrivals.gaps.missing()})
-                );
-            } else {
-                println!(
-                    "{id} {}: {rate:.2} Hz at this station over {} samples; {} not received by sequence (the bridge's rate limit skips some by design)",
-                    topic.name,
-                    stamps.len(),
-                    arrivals.gaps.missing()
-                );
-            }
-        }
-        Ok(())
+    fn silence(&self, waited: Duration) -> anyhow::Error {
+        anyhow!(
+            "nothing on {} for {:.1} s (is the topic in the bridge's `out` list? see `reckon list --remote`)",
+            self.key,
+            waited.as_secs_f64()
+        )
     }
 }
 
