@@ -498,3 +498,40 @@ fn bytes_round_trip_and_equal_the_cdr_body() {
     assert_eq!(back, pose);
     assert!(crate::layout::from_bytes::<Pose>(&bytes[1..]).is_none());
 }
+
+/// Every wire type's full ros2msg schema, in one text: pinned in
+/// `ipc-types/tests/ros2msg-schemas.txt`, so that no change to a struct (or to how its schema
+/// is made) changes a schema unnoticed. After a deliberate change:
+/// `RECKON_BLESS_SCHEMAS=1 cargo test -p reckon-ipc-types schemas_are_pinned`.
+#[test]
+fn schemas_are_pinned() {
+    fn one<T: Layout>(text: &mut String) {
+        text.push_str(&format!("### {}\n", T::SCHEMA_NAME));
+        text.push_str(&ros2msg_text::<T>());
+    }
+    let mut text = String::new();
+    one::<SampleHeader>(&mut text);
+    one::<Create2Sensors>(&mut text);
+    one::<WheelSpeedCommand>(&mut text);
+    one::<Compass>(&mut text);
+    one::<Pose>(&mut text);
+    one::<HeadingSetpoint>(&mut text);
+    one::<SimTruth>(&mut text);
+    one::<Heartbeat>(&mut text);
+    one::<ServiceStatusRow>(&mut text);
+    one::<DaemonStatus>(&mut text);
+    one::<DaemonEvent>(&mut text);
+    one::<SafeStop>(&mut text);
+    one::<SimFault>(&mut text);
+    one::<ControlRequest>(&mut text);
+    one::<ControlResponse>(&mut text);
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/ros2msg-schemas.txt");
+    if std::env::var_os("RECKON_BLESS_SCHEMAS").is_some() {
+        std::fs::write(path, &text).unwrap();
+    }
+    let pinned = std::fs::read_to_string(path).unwrap_or_default();
+    assert!(
+        text == pinned,
+        "the ros2msg schemas changed; the new text:\n{text}"
+    );
+}
