@@ -230,6 +230,101 @@ fn refusal_index(reason: SetpointRefusal) -> usize {
         .unwrap_or(0)
 }
 
+/// The inbound thread (I/O): subscribes to the route's command keys and publishes what the
+/// gate admits into shared memory.
+#[cfg(feature = "session")]
+pub mod relay {
+    use super::Gate;
+    use crate::command;
+    use crate::config::Route;
+    use anyhow::anyhow;
+    use reckon_ipc_types::HeadingSetpoint;
+    use reckon_ipc_types::command::SetpointRefusal;
+    use reckon_kit::logging::Limiter;
+    use reckon_kit::{IpcNode, Prefix, TopicPublisher};
+    use std::sync::Mutex;
+    use zenoh::Wait;
+
+    /// Publishes remote setpoints into shared memory: each through the gate (sender, role, bytes,
+    /// values, the sender's own rate limit), refusals counted there and logged every 10 s.
+    /// Starts the thread of `route`; an IPC failure in it ends the process (the daemon
+    /// restarts the bridge).
+    pub fn start(
+        prefix: &Prefix,
+        session: &zenoh::Session,
+        route: Route,
+        validity_ns: u64,
+        gate: std::sync::Arc<Mutex<Gate>>,
+    ) -> anyhow::Result<()> {
+        let (prefix, session) = (prefix.clone(), session.clone());
+        std::thread::Builder::new()
+            .name("bridge-in".into())
+            .spawn(move || {
+                if let Err(error) = run(&prefix, &session, route, validity_ns, &gate) {
+                    tracing::error!("commands from the network: {error:#}");
+                    std::process::exit(1);
+                }
+            })
+            .map(|_| ())
+            .map_err(|e| anyhow!("starting the command thread: {e}"))
+    }
+
+    /// Relays until the session closes.
+    pub fn run(
+        prefix: &Prefix,
+        session: &zenoh::Session,
+        route: Route,
+        validity_ns: u64,
+        gate: &Mutex<Gate>,
+    ) -> anyhow::Result<()> {
+        let node = IpcNode::new(prefix, "bridge-in")?;
+        let mut publisher = TopicPublisher::<HeadingSetpoint>::new(&node, route.topic)?;
+        let key = gate
+            .lock()
+            .map_err(|_| anyhow!("the command gate is poisoned"))?
+            .key_expr();
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .wait()
+            .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+        // Refusals are logged at most every 10 s (whoever sends them: a flood from many senders
+        // must not flood the log either); the counts per sender are in `@info`.
+        let mut warnings = Limiter::default();
+        while let Ok(sample) = subscriber.recv() {
+            let now_ns = reckon_kit::monotonic_ns();
+            let payload = sample.payload().to_bytes();
+            let attachment = sample.attachment().map(|a| a.to_bytes());
+            let verdict = gate
+                .lock()
+                .map_err(|_| anyhow!("the command gate is poisoned"))?
+                .admit(
+                    sample.key_expr().as_str(),
+                    &payload,
+                    attachment.as_deref(),
+                    now_ns,
+                );
+            match verdict {
+                Ok(remote) => {
+                    publisher.publish(command::localise(&remote, now_ns, validity_ns), now_ns)?;
+                }
+                Err(refused) => {
+                    if refused.reason != SetpointRefusal::RateLimited
+                        && warnings.allow("refused", now_ns)
+                    {
+                        tracing::warn!(
+                            "refused a command from {} on {}: {}",
+                            refused.sender,
+                            sample.key_expr(),
+                            refused.detail
+                        );
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

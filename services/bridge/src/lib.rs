@@ -15,9 +15,12 @@
 //! - [`command`]: a remote setpoint made safe on the robot (its deadline on the robot's clock,
 //!   bounded).
 //! - [`session`]: the Zenoh session options every reckon process takes alike.
+//! - [`outbound`]: the forwarders of the robot's topics to Zenoh and the `@info` reply;
+//!   `inbound::relay`: the thread that publishes admitted commands (both I/O).
 //! - [`swarm`]: the ground station's table of robots (pose, battery, services, lost/recovered).
 //!
-//! All but [`session`] and [`fleet`]'s `init` and `issue` are pure.
+//! All but [`session`], [`outbound`], `inbound::relay` and [`fleet`]'s `init` and `issue` are
+//! pure.
 
 pub mod command;
 pub mod config;
@@ -25,6 +28,8 @@ pub mod fleet;
 pub mod inbound;
 pub mod info;
 pub mod keys;
+#[cfg(feature = "session")]
+pub mod outbound;
 pub mod rate;
 #[cfg(feature = "session")]
 pub mod session;

@@ -10,12 +10,15 @@
 //! - [`views`]: samples in, messages out (pure);
 //! - [`scene`]: the robot, the compass arrow and the trajectories as `foxglove.SceneUpdate`;
 //! - [`command`]: clients' setpoints, checked and rate-limited per client;
-//! - [`gate`]: each topic's rate limit.
+//! - [`gate`]: each topic's rate limit;
+//! - [`server`]: the I/O shell: the topics drained, the channels, the clients' callbacks and
+//!   the setpoint thread.
 
 pub mod command;
 pub mod config;
 pub mod gate;
 pub mod scene;
+pub mod server;
 pub mod views;
 
 /// The scene's topic.

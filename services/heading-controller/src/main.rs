@@ -3,12 +3,9 @@
 //! setpoint expires, when the pose is stale (no pose for 100 ms) or invalid, and on SIGTERM.
 
 use clap::Parser;
-use reckon_heading_controller::mission::{Controller, StopReason};
-use reckon_ipc_types::{HeadingSetpoint, Pose, WheelSpeedCommand, heartbeat_state, registry};
-use reckon_kit::topic::SubscriberOptions;
-use reckon_kit::{CommonArgs, HeartbeatPublisher, IpcNode, TopicPublisher, TopicSubscriber};
+use reckon_heading_controller::service;
+use reckon_kit::CommonArgs;
 use std::path::PathBuf;
-use std::time::Duration;
 
 /// PID heading controller.
 ///
@@ -26,9 +23,6 @@ struct Args {
     stale_pose_ms: u64,
 }
 
-/// How long a wheel command stays valid after it was sent [ns].
-const COMMAND_VALIDITY_NS: u64 = 150_000_000;
-
 fn main() {
     reckon_kit::service::main(|args: Args| run(&args));
 }
@@ -36,121 +30,5 @@ fn main() {
 fn run(args: &Args) -> anyhow::Result<()> {
     // The [pid] table of the daemon's file (`--config {config}`), or the defaults.
     let gains = reckon_config::pid::load(args.config.as_deref())?;
-    let prefix = args.common.prefix()?;
-    let node = IpcNode::new(&prefix, "heading-controller")?;
-    let poses = TopicSubscriber::<Pose>::new(
-        &node,
-        registry::FUSED_POSE,
-        SubscriberOptions {
-            buffer_size: 16,
-            history: 0,
-        },
-    )?;
-    let setpoints = TopicSubscriber::<HeadingSetpoint>::new(
-        &node,
-        registry::SETPOINT,
-        SubscriberOptions {
-            buffer_size: 8,
-            history: 1,
-        },
-    )?;
-    let mut wheels = TopicPublisher::<WheelSpeedCommand>::new(&node, registry::WHEEL_SPEEDS)?;
-    let mut heartbeat = HeartbeatPublisher::new(&node, "heading-controller")?;
-    let mut controller = Controller {
-        gains,
-        ..Controller::default()
-    };
-    tracing::info!(
-        kp = gains.kp,
-        ki = gains.ki,
-        kd = gains.kd,
-        "heading controller running"
-    );
-
-    let waitset = node.waitset()?;
-    let pose_guard = waitset
-        .attach_deadline(poses.listener(), Duration::from_millis(args.stale_pose_ms))
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let setpoint_guard = waitset
-        .attach_notification(setpoints.listener())
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    // A standby waits here, its ports open, until it is promoted.
-    reckon_kit::standby::hold(&mut heartbeat)?;
-    let mut last_stop: Option<StopReason> = None;
-    // No pose within --stale-pose-ms: stopped, and DEGRADED.
-    let mut stale = false;
-
-    let send = |wheels: &mut TopicPublisher<WheelSpeedCommand>, left: i16, right: i16| {
-        let now = reckon_kit::monotonic_ns();
-        let command = WheelSpeedCommand {
-            left_mm_s: left,
-            right_mm_s: right,
-            valid_until_ns: now + COMMAND_VALIDITY_NS,
-            ..WheelSpeedCommand::default()
-        };
-        wheels.publish(command, now).map(|_| ())
-    };
-    let health = |stale: &bool| {
-        if *stale {
-            heartbeat_state::DEGRADED
-        } else {
-            heartbeat_state::RUNNING
-        }
-    };
-
-    reckon_kit::event_loop::run(&waitset, &mut heartbeat, &mut stale, health, |stale, id| {
-        if id.has_event_from(&setpoint_guard) {
-            setpoints.drain(|setpoint| {
-                if let Err(refusal) = controller.on_setpoint(setpoint) {
-                    // Every 100th after the first: a flood must not flood the log.
-                    if controller.refused_setpoints % 100 == 1 {
-                        tracing::warn!(
-                            "refused a setpoint ({refusal}); stopping ({} refused so far)",
-                            controller.refused_setpoints
-                        );
-                    }
-                }
-            })?;
-        }
-        if id.has_event_from(&pose_guard) {
-            *stale = false;
-            let mut failure = None;
-            poses.drain(|pose| {
-                let now = reckon_kit::monotonic_ns();
-                let (left, right) = match controller.on_pose(pose, now) {
-                    Ok(speeds) => {
-                        last_stop = None;
-                        speeds
-                    }
-                    Err(reason) => {
-                        if last_stop != Some(reason) {
-                            tracing::info!("stopping: {reason:?}");
-                            last_stop = Some(reason);
-                        }
-                        (0, 0)
-                    }
-                };
-                if let Err(error) = send(&mut wheels, left, right) {
-                    failure = Some(error);
-                }
-            })?;
-            failure.map_or(Ok(()), Err)?;
-        }
-        if id.has_missed_deadline(&pose_guard) {
-            let reason = controller.on_stale_pose();
-            if !*stale {
-                tracing::warn!(
-                    "no pose for {} ms: commanding a stop ({reason:?})",
-                    args.stale_pose_ms
-                );
-                *stale = true;
-            }
-            send(&mut wheels, 0, 0)?;
-        }
-        Ok(())
-    })?;
-    // SIGTERM: the last word is a stop.
-    send(&mut wheels, 0, 0)?;
-    tracing::info!("stopped the robot; exiting");
-    Ok(())
+    service::run(&args.common.prefix()?, gains, args.stale_pose_ms)
 }

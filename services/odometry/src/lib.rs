@@ -4,8 +4,8 @@
 //! reckoning), [`ekf`] (compass fusion), [`estimator`] (the three together, checkpoints),
 //! [`checkpoint_file`] (the two-slot mapped checkpoint file),
 //! [`replay`] (recorded inputs through the estimator, compared bit for bit), [`umbmark`] (the
-//! calibration of the systematic errors from UMBmark squares).
-//! `main.rs` wires it to iceoryx2.
+//! calibration of the systematic errors from UMBmark squares); [`service`], the loop that wires
+//! it to iceoryx2 (`main.rs` starts it).
 
 pub mod checkpoint_file;
 pub mod ekf;
@@ -13,4 +13,5 @@ pub mod estimator;
 pub mod glitch;
 pub mod kinematics;
 pub mod replay;
+pub mod service;
 pub mod umbmark;
