@@ -8,6 +8,7 @@ mod control;
 mod cost;
 mod daemon;
 mod foxglove;
+mod hops;
 mod logging;
 mod pipeline;
 mod rig;

@@ -11,6 +11,7 @@
 //! wake-up with no payload. Each relay blocks on its input and forwards a message of the size
 //! of the sample reckon sends on that hop.
 
+use crate::hops::{self, Got, Position};
 use crate::stats::{Summary, summarise};
 use anyhow::Context;
 use iceoryx2::prelude::*;
@@ -21,7 +22,6 @@ use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{IpcNode, Prefix, TopicPublisher, TopicSubscriber, monotonic_ns};
 use reckon_serial_driver::oi;
 use std::os::fd::AsFd;
-use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -572,111 +572,22 @@ pub struct RelayArgs {
     pub port: u16,
 }
 
-fn uds_path(run: &str, hop: usize) -> PathBuf {
-    Path::new(run).join(format!("hop{hop}.sock"))
-}
-
 /// The body of `reckon-bench relay`: forward every message of hop `hop` to hop `hop + 1`.
 pub fn relay(args: &RelayArgs) -> anyhow::Result<()> {
-    let size = HOP_BYTES[args.hop];
-    match args.transport {
-        Transport::Uds => {
-            let input = uds_path(&args.run, args.hop);
-            let _ = std::fs::remove_file(&input);
-            let socket = UnixDatagram::bind(&input)?;
-            let output = uds_path(&args.run, args.hop + 1);
-            let mut buffer = vec![0u8; 4096];
-            let mut out = vec![0u8; size];
-            loop {
-                let n = socket.recv(&mut buffer)?;
-                out[..8].copy_from_slice(&buffer[..8.min(n)]);
-                // The next process may not be up yet at the very start.
-                let _ = socket.send_to(&out, &output);
-            }
+    let mut ends = hops::open(
+        args.transport,
+        &args.run,
+        args.port,
+        Position::Relay(args.hop),
+        HOP_BYTES[args.hop],
+    )?;
+    loop {
+        match ends.inbox.recv(Duration::from_secs(3600))? {
+            Got::Index(index) => ends.outbox.send(index)?,
+            Got::Wake => ends.outbox.send(0)?,
+            Got::Nothing => {}
         }
-        Transport::Event => {
-            let node = NodeBuilder::new()
-                .config(&prefixed_config(&args.run)?)
-                .create::<ipc::Service>()
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            let input = event(&node, args.hop)?;
-            let output = event(&node, args.hop + 1)?;
-            let listener = input
-                .listener_builder()
-                .create()
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            let notifier = output
-                .notifier_builder()
-                .create()
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            loop {
-                if let Ok(n) = listener.blocking_wait(|_| {})
-                    && n > 0
-                {
-                    let _ = notifier.notify();
-                }
-            }
-        }
-        Transport::Zenoh => zenoh_relay(args, size),
     }
-}
-
-fn prefixed_config(prefix: &str) -> anyhow::Result<iceoryx2::config::Config> {
-    let prefix = Prefix::new(prefix)?;
-    prefix.ensure_runtime_dir()?;
-    prefix.iceoryx2_config()
-}
-
-fn event(
-    node: &Node<ipc::Service>,
-    hop: usize,
-) -> anyhow::Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
-    node.service_builder(
-        &ServiceName::new(&format!("bench/floor/hop{hop}"))
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?,
-    )
-    .event()
-    .open_or_create()
-    .map_err(|e| anyhow::anyhow!("{e:?}"))
-}
-
-/// A peer on loopback (no multicast, no TLS), listening on `port + listen`, connecting to the others.
-fn zenoh_session(port: u16, listen: u16, connect: &[u16]) -> anyhow::Result<zenoh::Session> {
-    reckon_bridge::session::open(&reckon_bridge::session::SessionOptions {
-        connect: connect
-            .iter()
-            .map(|c| format!("tcp/127.0.0.1:{}", port + c))
-            .collect(),
-        listen: vec![format!("tcp/127.0.0.1:{}", port + listen)],
-        multicast: false,
-        zenoh_config: None,
-        // A transport comparison on loopback: plain TCP, like the other relays.
-        security: reckon_bridge::session::Security::Insecure,
-    })
-}
-
-fn zenoh_relay(args: &RelayArgs, size: usize) -> anyhow::Result<()> {
-    use zenoh::Wait;
-    let connect: Vec<u16> = (0..args.hop as u16).collect();
-    let session = zenoh_session(args.port, args.hop as u16, &connect)?;
-    let subscriber = session
-        .declare_subscriber(format!("{}/hop{}", args.run, args.hop))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let publisher = session
-        .declare_publisher(format!("{}/hop{}", args.run, args.hop + 1))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut out = vec![0u8; size];
-    while let Ok(sample) = subscriber.recv() {
-        let bytes = sample.payload().to_bytes();
-        out[..8].copy_from_slice(&bytes[..8.min(bytes.len())]);
-        publisher
-            .put(out.clone())
-            .wait()
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-    }
-    Ok(())
 }
 
 /// The three hops over `transport`: this process sends hop 0 and receives hop 3 [µs].
@@ -703,68 +614,35 @@ pub fn three_hops(transport: Transport, samples: usize) -> anyhow::Result<Summar
             .context("spawning a relay")
     };
     let mut latencies = Vec::with_capacity(samples);
-    let warmup = 100;
+    let warmup = 100u64;
     let result = (|| -> anyhow::Result<()> {
-        match transport {
-            Transport::Uds => {
-                let sink = run_dir.join("hop3.sock");
-                let socket = UnixDatagram::bind(&sink)?;
-                socket.set_read_timeout(Some(Duration::from_millis(100)))?;
-                let _children = Children(vec![spawn(1)?, spawn(2)?]);
-                std::thread::sleep(Duration::from_millis(300));
-                let mut message = vec![0u8; HOP_BYTES[0]];
-                let mut buffer = [0u8; 4096];
-                let first = run_dir.join("hop1.sock");
-                for index in 0..(samples + warmup) as u64 {
-                    message[..8].copy_from_slice(&index.to_le_bytes());
-                    let sent = monotonic_ns();
-                    socket.send_to(&message, &first)?;
-                    while let Ok(n) = socket.recv(&mut buffer) {
-                        if n >= 8 && buffer[..8] == index.to_le_bytes() {
-                            if index >= warmup as u64 {
-                                latencies.push((monotonic_ns() - sent) as f64 / 1e3);
-                            }
-                            break;
+        let mut ends = hops::open(transport, &run, port, Position::Source, HOP_BYTES[0])?;
+        let _children = Children(vec![spawn(1)?, spawn(2)?]);
+        ends.wait_until_connected(Duration::from_secs(20))?;
+        for index in 0..samples as u64 + warmup {
+            let sent = monotonic_ns();
+            ends.outbox.send(index)?;
+            // This loop's answer (or an event's wake-up); a late one of an earlier loop is
+            // skipped.
+            loop {
+                match ends.inbox.recv(Duration::from_millis(100))? {
+                    Got::Index(answer) if answer != index => continue,
+                    Got::Index(_) | Got::Wake => {
+                        if index >= warmup {
+                            latencies.push((monotonic_ns() - sent) as f64 / 1e3);
                         }
                     }
-                    std::thread::sleep(PERIOD);
+                    Got::Nothing => {}
                 }
+                break;
             }
-            Transport::Event => {
-                let node = NodeBuilder::new()
-                    .config(&prefixed_config(&run)?)
-                    .create::<ipc::Service>()
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                let first = event(&node, 1)?;
-                let last = event(&node, 3)?;
-                let notifier = first
-                    .notifier_builder()
-                    .create()
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                let listener = last
-                    .listener_builder()
-                    .create()
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                let _children = Children(vec![spawn(1)?, spawn(2)?]);
-                std::thread::sleep(Duration::from_millis(500));
-                for index in 0..(samples + warmup) as u64 {
-                    let sent = monotonic_ns();
-                    notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                    if let Ok(n) = listener.timed_wait(|_| {}, Duration::from_millis(100))
-                        && n > 0
-                        && index >= warmup as u64
-                    {
-                        latencies.push((monotonic_ns() - sent) as f64 / 1e3);
-                    }
-                    std::thread::sleep(PERIOD);
-                }
-                drop((notifier, listener, first, last, node));
-                reckon_kit::node::remove_stack_files(&run);
-            }
-            Transport::Zenoh => zenoh_source(&run, port, samples, warmup, &spawn, &mut latencies)?,
+            std::thread::sleep(PERIOD);
         }
         Ok(())
     })();
+    if transport == Transport::Event {
+        reckon_kit::node::remove_stack_files(&run);
+    }
     let _ = std::fs::remove_dir_all(&run_dir);
     result?;
     anyhow::ensure!(
@@ -777,64 +655,6 @@ pub fn three_hops(transport: Transport, samples: usize) -> anyhow::Result<Summar
         missed,
         ..summarise(&mut latencies)
     })
-}
-
-fn zenoh_source(
-    run: &str,
-    port: u16,
-    samples: usize,
-    warmup: usize,
-    spawn: &dyn Fn(usize) -> anyhow::Result<Child>,
-    latencies: &mut Vec<f64>,
-) -> anyhow::Result<()> {
-    use zenoh::Wait;
-    let session = zenoh_session(port, 0, &[])?;
-    let publisher = session
-        .declare_publisher(format!("{run}/hop1"))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let subscriber = session
-        .declare_subscriber(format!("{run}/hop3"))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let _children = Children(vec![spawn(1)?, spawn(2)?]);
-    // Until the routes are up, messages go nowhere: wait for the first to come back.
-    let mut message = vec![0u8; HOP_BYTES[0]];
-    let ready = Instant::now();
-    loop {
-        anyhow::ensure!(
-            ready.elapsed() < Duration::from_secs(20),
-            "the Zenoh relays did not connect"
-        );
-        message[..8].copy_from_slice(&u64::MAX.to_le_bytes());
-        publisher
-            .put(message.clone())
-            .wait()
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        if let Ok(Some(_)) = subscriber.recv_timeout(Duration::from_millis(200)) {
-            break;
-        }
-    }
-    while let Ok(Some(_)) = subscriber.recv_timeout(Duration::from_millis(100)) {}
-    for index in 0..(samples + warmup) as u64 {
-        message[..8].copy_from_slice(&index.to_le_bytes());
-        let sent = monotonic_ns();
-        publisher
-            .put(message.clone())
-            .wait()
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        while let Ok(Some(sample)) = subscriber.recv_timeout(Duration::from_millis(100)) {
-            let bytes = sample.payload().to_bytes();
-            if bytes.len() >= 8 && bytes[..8] == index.to_le_bytes() {
-                if index as usize >= warmup {
-                    latencies.push((monotonic_ns() - sent) as f64 / 1e3);
-                }
-                break;
-            }
-        }
-        std::thread::sleep(PERIOD);
-    }
-    Ok(())
 }
 
 fn ratio(a: f64, b: f64) -> String {
