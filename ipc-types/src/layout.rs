@@ -19,9 +19,47 @@ pub trait Layout {
     const TYPE_NAME: &'static str;
     /// The ros2msg schema name, e.g. `reckon_msgs/msg/Pose`.
     const SCHEMA_NAME: &'static str;
-    /// The ros2msg definition text of this type alone (dependencies are added by
-    /// [`crate::schema::ros2msg_text`]).
-    const SCHEMA_MSG: &'static str;
+    /// The ros2msg definition text of this type alone, a `type name` line per field, made
+    /// from the struct's fields (dependencies are added by [`crate::schema::ros2msg_text`]).
+    fn schema_msg() -> String;
+}
+
+/// The ros2msg type of a field: a primitive, a fixed array of one, or a nested message.
+pub trait Ros2Type {
+    /// E.g. `uint16`, `float64[9]`, `reckon_msgs/SampleHeader`.
+    fn ros2_type() -> String;
+}
+
+macro_rules! ros2_primitives {
+    ($($rust:ty => $ros:literal),* $(,)?) => {
+        $(impl Ros2Type for $rust {
+            fn ros2_type() -> String {
+                $ros.to_string()
+            }
+        })*
+    };
+}
+
+ros2_primitives!(
+    u8 => "uint8", i8 => "int8", u16 => "uint16", i16 => "int16", u32 => "uint32",
+    i32 => "int32", u64 => "uint64", i64 => "int64", f32 => "float32", f64 => "float64",
+);
+
+impl<T: Ros2Type, const N: usize> Ros2Type for [T; N] {
+    fn ros2_type() -> String {
+        format!("{}[{N}]", T::ros2_type())
+    }
+}
+
+impl<const N: usize> Ros2Type for crate::text::FixedText<N> {
+    fn ros2_type() -> String {
+        format!("uint8[{N}]")
+    }
+}
+
+/// `pkg/Type` of a schema name `pkg/msg/Type`, as a nested field's type is written.
+pub fn short_schema_name(schema_name: &str) -> String {
+    schema_name.replacen("/msg/", "/", 1)
 }
 
 /// Defines a `#[repr(C)]`, `Copy`, `ZeroCopySend` wire struct and its [`Layout`].
@@ -33,7 +71,6 @@ macro_rules! wire_struct {
         pub struct $name:ident {
             $( $(#[doc = $field_doc:literal])* pub $field:ident : $ty:ty ),* $(,)?
         }
-        msg = $msg:literal;
     ) => {
         $(#[doc = $doc])*
         #[repr(C)]
@@ -54,7 +91,22 @@ macro_rules! wire_struct {
             ];
             const TYPE_NAME: &'static str = $type_name;
             const SCHEMA_NAME: &'static str = $schema_name;
-            const SCHEMA_MSG: &'static str = $msg;
+            fn schema_msg() -> String {
+                let mut text = String::new();
+                $(
+                    text.push_str(&<$ty as $crate::layout::Ros2Type>::ros2_type());
+                    text.push(' ');
+                    text.push_str(stringify!($field));
+                    text.push('\n');
+                )*
+                text
+            }
+        }
+
+        impl $crate::layout::Ros2Type for $name {
+            fn ros2_type() -> String {
+                $crate::layout::short_schema_name($schema_name)
+            }
         }
     };
 }

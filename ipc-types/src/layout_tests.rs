@@ -1,5 +1,6 @@
-//! Pins the size, alignment and every field offset of every wire type, and checks that each
-//! hand-written ros2msg schema matches its struct field by field.
+//! Pins the size, alignment and every field offset of every wire type, checks that each
+//! ros2msg schema (made from its struct) matches the struct's layout under CDR alignment, and
+//! pins the schema texts.
 
 use crate::layout::Layout;
 use crate::samples::*;
@@ -22,9 +23,9 @@ fn ros_type_size_align(ros_type: &str) -> (usize, usize) {
             let msg = NESTED
                 .iter()
                 .find(|(name, _)| *name == nested)
-                .map(|(_, msg)| *msg)
+                .map(|(_, msg)| msg())
                 .unwrap_or_else(|| panic!("unknown nested type {nested}"));
-            let fields = parse_msg(msg);
+            let fields = parse_msg(&msg);
             let mut offset = 0usize;
             let mut max_align = 1;
             for (field_type, _) in &fields {
@@ -52,7 +53,7 @@ fn parse_msg(msg: &str) -> Vec<(String, String)> {
 /// The schema names the same fields, in the same order, with the same sizes, and CDR
 /// alignment puts them at the struct's offsets; the struct has no implicit padding.
 fn assert_schema_matches<T: Layout>() {
-    let parsed = parse_msg(T::SCHEMA_MSG);
+    let parsed = parse_msg(&T::schema_msg());
     assert_eq!(
         parsed.len(),
         T::FIELDS.len(),
@@ -445,7 +446,7 @@ fn schema_text_carries_its_dependencies() {
     let text = ros2msg_text::<DaemonStatus>();
     assert!(text.contains("MSG: reckon_msgs/SampleHeader\nuint64 sequence"));
     assert!(text.contains("MSG: reckon_msgs/ServiceStatusRow\nuint8[32] name"));
-    assert_eq!(ros2msg_text::<SampleHeader>(), SampleHeader::SCHEMA_MSG);
+    assert_eq!(ros2msg_text::<SampleHeader>(), SampleHeader::schema_msg());
 }
 
 #[test]

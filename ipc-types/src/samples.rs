@@ -29,7 +29,6 @@ wire_struct! {
         /// When the sample was published (CLOCK_MONOTONIC, ns).
         pub published_ns: u64,
     }
-    msg = "uint64 sequence\nuint64 acquired_ns\nuint64 published_ns\n";
 }
 
 /// The state of the serial link to the Create 2, in [`Create2Sensors::link_state`].
@@ -137,33 +136,6 @@ wire_struct! {
         /// Zero.
         pub reserved: [u8; 3],
     }
-    msg = "reckon_msgs/SampleHeader header
-uint64 good_frames
-uint64 bad_frames
-uint16 battery_voltage_mv
-int16 battery_current_ma
-uint16 battery_charge_mah
-uint16 battery_capacity_mah
-uint16 left_encoder_counts
-uint16 right_encoder_counts
-int16 requested_left_mm_s
-int16 requested_right_mm_s
-int16 requested_velocity_mm_s
-int16 requested_radius_mm
-int16 left_motor_current_ma
-int16 right_motor_current_ma
-uint8 bumps_wheel_drops
-uint8 cliffs
-uint8 oi_mode
-uint8 charging_state
-int8 battery_temperature_c
-uint8 stasis
-uint8 light_bumper
-uint8 link_state
-uint32 commands_ignored_latched
-uint8 safe_stop_latched
-uint8[3] reserved
-";
 }
 
 impl Create2Sensors {
@@ -204,12 +176,6 @@ wire_struct! {
         /// Zero.
         pub reserved: [u8; 4],
     }
-    msg = "reckon_msgs/SampleHeader header
-uint64 valid_until_ns
-int16 left_mm_s
-int16 right_mm_s
-uint8[4] reserved
-";
 }
 
 /// Bits of [`Compass::flags`].
@@ -262,23 +228,6 @@ wire_struct! {
         /// Zero.
         pub reserved: [u8; 2],
     }
-    msg = "reckon_msgs/SampleHeader header
-float64 yaw_rad
-float32 heading_deg
-float32 yaw_variance_rad2
-float32 field_x_gauss
-float32 field_y_gauss
-float32 field_z_gauss
-float32 field_norm_ratio
-uint32 overflow_count
-int16 raw_x_counts
-int16 raw_y_counts
-int16 raw_z_counts
-uint16 gain_lsb_per_gauss
-uint8 valid
-uint8 flags
-uint8[2] reserved
-";
 }
 
 /// Values of [`Pose::estimator`].
@@ -378,32 +327,6 @@ wire_struct! {
         /// Zero.
         pub reserved: u8,
     }
-    msg = "reckon_msgs/SampleHeader header
-float64 x_m
-float64 y_m
-float64 yaw_rad
-float64 linear_speed_m_s
-float64 yaw_rate_rad_s
-float64[9] covariance
-float64 odometer_m
-float64 compass_innovation_rad
-float64 compass_nis
-float64 diameter_ratio
-float64 diameter_ratio_variance
-float64 wheelbase_scale
-float64 wheelbase_scale_variance
-uint32 glitches_rejected
-uint32 bound_rejections
-uint32 command_rejections
-uint32 rebaselines
-uint32 compass_accepted
-uint32 compass_rejected
-uint32 compass_resets
-uint8 last_rejection_reason
-uint8 valid
-uint8 estimator
-uint8 reserved
-";
 }
 
 /// Values of [`HeadingSetpoint::mode`].
@@ -448,13 +371,6 @@ wire_struct! {
         /// Zero.
         pub reserved: [u8; 7],
     }
-    msg = "reckon_msgs/SampleHeader header
-float64 yaw_rad
-float64 speed_mm_s
-uint64 deadline_ns
-uint8 mode
-uint8[7] reserved
-";
 }
 
 wire_struct! {
@@ -493,22 +409,6 @@ wire_struct! {
         /// Zero.
         pub reserved: u8,
     }
-    msg = "reckon_msgs/SampleHeader header
-float64 x_m
-float64 y_m
-float64 yaw_rad
-float64 left_speed_mm_s
-float64 right_speed_mm_s
-float64 left_travel_mm
-float64 right_travel_mm
-float64 odometer_mm
-uint16 left_encoder_counts
-uint16 right_encoder_counts
-uint8 oi_mode
-uint8 bumps_wheel_drops
-uint8 client_connected
-uint8 reserved
-";
 }
 
 /// Values of [`Heartbeat::state`].
@@ -557,13 +457,6 @@ wire_struct! {
         /// Name of the service.
         pub service: ServiceNameText,
     }
-    msg = "reckon_msgs/SampleHeader header
-uint32 pid
-uint32 generation
-uint8 state
-uint8[7] reserved
-uint8[32] service
-";
 }
 
 /// Values of [`ServiceStatusRow::state`].
@@ -629,19 +522,6 @@ wire_struct! {
         /// Process id of its warm standby once that is ready; 0 when it has none.
         pub standby_pid: u32,
     }
-    msg = "uint8[32] name
-uint64 uptime_ms
-uint64 last_restart_latency_us
-uint32 pid
-uint32 restarts
-int32 last_exit_code
-int32 last_exit_signal
-uint8 state
-uint8 sched_policy
-uint8 sched_priority
-int8 nice
-uint32 standby_pid
-";
 }
 
 /// Values of [`ServiceStatusRow::sched_policy`].
@@ -687,11 +567,6 @@ wire_struct! {
         /// One row per service.
         pub rows: [ServiceStatusRow; MAX_SERVICES],
     }
-    msg = "reckon_msgs/SampleHeader header
-uint32 row_count
-uint32 daemon_pid
-reckon_msgs/ServiceStatusRow[16] rows
-";
 }
 
 impl DaemonStatus {
@@ -783,16 +658,6 @@ wire_struct! {
         /// What happened, for a person.
         pub message: MessageText,
     }
-    msg = "reckon_msgs/SampleHeader header
-uint64 value
-uint32 pid
-int32 code
-uint8 kind
-uint8 level
-uint8[6] reserved
-uint8[32] service
-uint8[128] message
-";
 }
 
 wire_struct! {
@@ -817,12 +682,6 @@ wire_struct! {
         /// or an operator asked to start one. Releases a dead-man latch taken before it.
         pub cleared_at_ns: u64,
     }
-    msg = "reckon_msgs/SampleHeader header
-uint8 latched
-uint8[7] reserved
-uint8[32] cause
-uint64 cleared_at_ns
-";
 }
 
 /// Values of [`SimFault::kind`].
@@ -876,12 +735,6 @@ wire_struct! {
         /// Zero.
         pub reserved: [u8; 3],
     }
-    msg = "reckon_msgs/SampleHeader header
-float64 rate
-uint32 duration_ms
-uint8 kind
-uint8[3] reserved
-";
 }
 
 /// Values of [`ControlRequest::operation`].
@@ -920,13 +773,6 @@ wire_struct! {
         /// Service concerned; empty for STATUS and SHUTDOWN.
         pub service: ServiceNameText,
     }
-    msg = "reckon_msgs/SampleHeader header
-int32 signal
-uint32 duration_ms
-uint8 operation
-uint8[7] reserved
-uint8[32] service
-";
 }
 
 wire_struct! {
@@ -943,9 +789,4 @@ wire_struct! {
         /// What was done, or why not.
         pub message: MessageText,
     }
-    msg = "reckon_msgs/SampleHeader header
-uint8 ok
-uint8[7] reserved
-uint8[128] message
-";
 }
