@@ -536,3 +536,47 @@ fn schemas_are_pinned() {
         "the ros2msg schemas changed; the new text:\n{text}"
     );
 }
+
+/// Every enumeration: each value's name reads back, the enum takes each value and refuses
+/// every other byte, and no two values share a name.
+#[test]
+fn every_wire_enum_round_trips_and_refuses_unknown_bytes() {
+    macro_rules! check {
+        ($($module:ident :: $Enum:ident),+ $(,)?) => {$({
+            use crate::samples::$module as m;
+            let mut names = std::collections::BTreeSet::new();
+            for &value in m::ALL {
+                let name = m::name(value);
+                assert_ne!(name, "unknown", "{}: {value}", stringify!($module));
+                assert!(names.insert(name), "{}: {name} twice", stringify!($module));
+                assert_eq!(m::from_name(name), Some(value));
+                let typed = m::$Enum::try_from(value).unwrap();
+                assert_eq!(u8::from(typed), value);
+                assert_eq!(typed.name(), name);
+                assert_eq!(typed.to_string(), name);
+            }
+            for byte in 0..=u8::MAX {
+                assert_eq!(m::ALL.contains(&byte), m::$Enum::try_from(byte).is_ok());
+                if !m::ALL.contains(&byte) {
+                    assert_eq!(m::name(byte), "unknown");
+                    assert_eq!(m::$Enum::try_from(byte), Err(byte));
+                }
+            }
+            assert_eq!(m::from_name("no-such-name"), None);
+        })+};
+    }
+    check!(
+        link_state::LinkState,
+        oi_mode::OiMode,
+        estimator_kind::EstimatorKind,
+        rejection_reason::RejectionReason,
+        setpoint_mode::SetpointMode,
+        heartbeat_state::HeartbeatState,
+        service_state::ServiceState,
+        sched_policy::SchedPolicy,
+        event_kind::EventKind,
+        log_level::LogLevel,
+        sim_fault_kind::SimFaultKind,
+        control_operation::ControlOperation,
+    );
+}

@@ -14,6 +14,7 @@ pub mod schema;
 pub mod sequence;
 pub mod text;
 pub mod time;
+pub mod wire_enum;
 
 pub use layout::{Field, Layout};
 pub use registry::{Sample, TOPICS, Topic, TopicVisitor, layout_fingerprint};

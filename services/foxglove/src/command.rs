@@ -23,17 +23,6 @@ pub fn is_setpoint_topic(topic: &str) -> bool {
     topic.strip_prefix('/').unwrap_or(topic) == reckon_ipc_types::registry::SETPOINT.name
 }
 
-fn mode_of(name: &str) -> Option<u8> {
-    [
-        setpoint_mode::STOP,
-        setpoint_mode::HOLD_HEADING,
-        setpoint_mode::TURN_IN_PLACE,
-        setpoint_mode::SPIN,
-    ]
-    .into_iter()
-    .find(|mode| setpoint_mode::name(*mode) == name)
-}
-
 /// The setpoint in one client message of `encoding` (`cdr` or `json`); values not yet checked.
 pub fn decode(encoding: &str, payload: &[u8]) -> Result<HeadingSetpoint, SetpointRefusal> {
     match encoding {
@@ -80,7 +69,9 @@ fn decode_json(payload: &[u8]) -> Result<HeadingSetpoint, SetpointRefusal> {
             .as_u64()
             .and_then(|m| u8::try_from(m).ok())
             .ok_or(SetpointRefusal::UnknownMode)?,
-        Some(Value::String(name)) => mode_of(name).ok_or(SetpointRefusal::UnknownMode)?,
+        Some(Value::String(name)) => {
+            setpoint_mode::from_name(name).ok_or(SetpointRefusal::UnknownMode)?
+        }
         _ => return Err(SetpointRefusal::Malformed),
     };
     let yaw_rad = match (number("yaw_rad")?, number("yaw_deg")?) {
