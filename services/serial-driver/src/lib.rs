@@ -1,6 +1,7 @@
 //! # reckon-serial-driver
 //!
-//! - [`oi`]: the Create 2 Open Interface codec (pure);
+//! - [`oi`]: the Create 2 Open Interface codec (pure; the `reckon-create2-oi` crate, which the
+//!   simulator shares);
 //! - [`ascii`]: the seed paper's Arduino line format (`heading,left,right`);
 //! - [`core`]: the driver's decisions (dead-man timer, wheel-drop stop, the link's health),
 //!   fed times and samples;
@@ -12,6 +13,7 @@ pub mod ascii;
 pub mod commands;
 pub mod core;
 pub mod frames;
-pub mod oi;
+/// The Open Interface codec (the `reckon-create2-oi` crate).
+pub use reckon_create2_oi as oi;
 pub mod port;
 pub mod reader;

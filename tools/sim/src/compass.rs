@@ -5,8 +5,11 @@
 //! with motor current, noise, EMI bursts). Pure: fed times and the robot's yaw.
 
 use crate::rng::Rng;
-use reckon_compass_driver::hmc5883l::{ADDRESS, Gain, ID, OVERFLOW_COUNTS, QMC5883L_ADDRESS};
-use reckon_compass_driver::sim_bus::{Request, reply};
+use reckon_hmc5883l::register as reg;
+use reckon_hmc5883l::sim_wire::{Request, reply};
+use reckon_hmc5883l::{
+    ADDRESS, DataRate, Gain, ID, OVERFLOW_COUNTS, QMC5883L_ADDRESS, SELF_TEST_BIAS_GAUSS,
+};
 
 /// What answers on the bus.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
@@ -75,26 +78,10 @@ pub struct RobotState {
     pub stamp_ns: u64,
 }
 
-/// Registers of the device.
-mod reg {
-    pub const CRA: u8 = 0x00;
-    pub const CRB: u8 = 0x01;
-    pub const MODE: u8 = 0x02;
-    pub const DATA_FIRST: u8 = 0x03;
-    pub const DATA_LAST: u8 = 0x08;
-    pub const STATUS: u8 = 0x09;
-    pub const ID_A: u8 = 0x0A;
-    pub const ID_C: u8 = 0x0C;
-}
-
-/// Output rates by DO code [Hz] (code 7 is reserved; treated as 75 Hz).
-const RATES_HZ: [f64; 8] = [0.75, 1.5, 3.0, 7.5, 15.0, 30.0, 75.0, 75.0];
 /// Single-measurement time [ns].
 const SINGLE_MEASUREMENT_NS: u64 = 6_000_000;
 /// Power-on to the first (single-mode) measurement [ns].
 const POWER_ON_NS: u64 = 56_000_000;
-/// Self-test bias field (x, y, z) [gauss].
-const BIAS_GAUSS: [f64; 3] = [1.16, 1.16, 1.08];
 
 /// The simulated HMC5883L (and what else is on the bus).
 #[derive(Debug, Clone)]
@@ -165,7 +152,7 @@ impl Magnetometer {
     }
 
     fn period_ns(&self) -> u64 {
-        (1e9 / RATES_HZ[usize::from((self.cra >> 2) & 0x07)]) as u64
+        (1e9 / DataRate::from_cra(self.cra).hz()) as u64
     }
 
     /// Runs the measurements due by `now_ns`.
@@ -236,8 +223,8 @@ impl Magnetometer {
         let gain = Gain::from_code(self.gain_code_next).unwrap_or(Gain::DEFAULT);
         self.gain_code_next = self.crb >> 5;
         let field = match self.cra & 0x03 {
-            0x01 => BIAS_GAUSS,
-            0x02 => BIAS_GAUSS.map(|b| -b),
+            0x01 => SELF_TEST_BIAS_GAUSS,
+            0x02 => SELF_TEST_BIAS_GAUSS.map(|b| -b),
             0x00 => self.field_gauss(at_ns),
             _ => [0.0; 3],
         };
@@ -256,14 +243,14 @@ impl Magnetometer {
 
     fn read_register(&mut self, register: u8) -> u8 {
         match register {
-            reg::CRA => self.cra,
-            reg::CRB => self.crb,
+            reg::CONFIG_A => self.cra,
+            reg::CONFIG_B => self.crb,
             reg::MODE => {
                 self.locked = true;
                 self.mode
             }
-            reg::DATA_FIRST..=reg::DATA_LAST => {
-                let index = register - reg::DATA_FIRST;
+            reg::DATA_X_MSB..=reg::DATA_LAST => {
+                let index = register - reg::DATA_X_MSB;
                 let value = self.data[usize::from(index)];
                 self.read_mask |= 1 << index;
                 if self.read_mask == 0x3F {
@@ -295,12 +282,12 @@ impl Magnetometer {
 
     fn write_register(&mut self, register: u8, value: u8, now_ns: u64) {
         match register {
-            reg::CRA => {
+            reg::CONFIG_A => {
                 self.cra = value & 0x7F;
                 self.unlock();
                 self.restart_measurements(now_ns);
             }
-            reg::CRB => {
+            reg::CONFIG_B => {
                 self.crb = value & 0xE0;
                 self.restart_measurements(now_ns);
             }

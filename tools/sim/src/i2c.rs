@@ -1,8 +1,8 @@
 //! Serves the simulated I2C bus on a Unix socket: one thread per client, one locked
-//! transaction per request (see `reckon_compass_driver::sim_bus` for the framing).
+//! transaction per request (see `reckon_hmc5883l::sim_wire` for the framing).
 
 use anyhow::Context;
-use reckon_compass_driver::sim_bus::{read_request, reply};
+use reckon_hmc5883l::sim_wire::{read_request, reply};
 use reckon_sim::compass::Magnetometer;
 use std::io::Write;
 use std::os::unix::net::{UnixListener, UnixStream};

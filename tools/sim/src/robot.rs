@@ -3,9 +3,9 @@
 //! the world and the time; writes what the robot would send into an [`Outbox`].
 
 use crate::world::World;
+use reckon_create2_oi::{self as oi, PacketValues, opcode};
 use reckon_ipc_types::constants::{OI_BAUD, STREAM_PERIOD_NS, WHEEL_BASE_MM};
 use reckon_ipc_types::oi_mode;
-use reckon_serial_driver::oi::{self, PacketValues, opcode};
 use std::collections::VecDeque;
 
 /// Bytes the robot will send, each message due at a time, paced at the baud rate.

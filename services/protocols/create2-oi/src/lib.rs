@@ -1,4 +1,7 @@
-//! The iRobot Create 2 Open Interface, byte by byte: command encoders, the sensor packet
+//! # reckon-create2-oi
+//!
+//! The iRobot Create 2 Open Interface, byte by byte, in one place for the serial driver and the
+//! simulator: command encoders, the sensor packet
 //! table, a streaming frame decoder that resynchronises after garbage, and packet encoders
 //! (used by the simulator). Pure: no I/O, no clock, no allocation after construction.
 //!
