@@ -11,8 +11,10 @@ pub struct Field {
     pub size: usize,
 }
 
-/// A type whose layout is known field by field and described by a ros2msg schema.
-pub trait Layout {
+/// A type whose layout is known field by field and described by a ros2msg schema; its bytes
+/// are viewed safely (zerocopy's derives check at compile time that it has no padding and
+/// that every bit pattern is valid).
+pub trait Layout: zerocopy::IntoBytes + zerocopy::FromBytes + zerocopy::Immutable {
     /// The fields in declaration order.
     const FIELDS: &'static [Field];
     /// The stable iceoryx2 type name (the same as `#[type_name]`).
@@ -74,7 +76,10 @@ macro_rules! wire_struct {
     ) => {
         $(#[doc = $doc])*
         #[repr(C)]
-        #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+        #[derive(
+            Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize,
+            serde::Deserialize, zerocopy::IntoBytes, zerocopy::FromBytes, zerocopy::Immutable,
+        )]
         #[serde(default)]
         #[type_name($type_name)]
         pub struct $name {
@@ -154,36 +159,15 @@ pub fn fingerprint_type<T: Layout>(hash: &mut Fnv1a) {
     }
 }
 
-/// The bytes of a wire struct: exactly its little-endian CDR body. `None` if the type had
-/// implicit padding (whose bytes would be uninitialised); every reckon type has none, as the
-/// layout tests pin.
-#[allow(unsafe_code)]
-pub fn as_bytes<T: Layout + Copy>(value: &T) -> Option<&[u8]> {
-    let size = core::mem::size_of::<T>();
-    let fields: usize = T::FIELDS.iter().map(|f| f.size).sum();
-    if fields != size {
-        return None;
-    }
-    // SAFETY: `T` is `#[repr(C)]` (the `wire_struct!` macro) with fields covering every byte
-    // (checked above), so all `size` bytes are initialised; the slice borrows `value`.
-    Some(unsafe { core::slice::from_raw_parts((value as *const T).cast::<u8>(), size) })
+/// The bytes of a wire struct: exactly its little-endian CDR body (it has no padding:
+/// zerocopy's `IntoBytes` derive refuses to compile a type with any).
+pub fn as_bytes<T: Layout>(value: &T) -> &[u8] {
+    zerocopy::IntoBytes::as_bytes(value)
 }
 
 /// A wire struct from its bytes (the inverse of [`as_bytes`]); `None` on a size mismatch.
-/// The bytes are copied as they are: every field of every
-/// reckon type is an integer, a float or an array of them, for which any bit pattern is valid.
-#[allow(unsafe_code)]
-pub fn from_bytes<T: Layout + Copy + Default>(bytes: &[u8]) -> Option<T> {
-    let size = core::mem::size_of::<T>();
-    let fields: usize = T::FIELDS.iter().map(|f| f.size).sum();
-    if bytes.len() != size || fields != size {
-        return None;
-    }
-    let mut value = T::default();
-    // SAFETY: as in `as_bytes`, `T` has no padding and only integer/float fields, so every
-    // byte pattern is a valid `T`; `value` is a live, properly aligned `T` of `size` bytes.
-    unsafe {
-        core::ptr::copy_nonoverlapping(bytes.as_ptr(), (&mut value as *mut T).cast::<u8>(), size)
-    };
-    Some(value)
+/// Every bit pattern is a valid value (zerocopy's `FromBytes` derive checks it), and the bytes
+/// may be at any alignment.
+pub fn from_bytes<T: Layout>(bytes: &[u8]) -> Option<T> {
+    zerocopy::FromBytes::read_from_bytes(bytes).ok()
 }

@@ -491,7 +491,7 @@ fn bytes_round_trip_and_equal_the_cdr_body() {
         ..Pose::default()
     };
     pose.header.sequence = 42;
-    let bytes = crate::layout::as_bytes(&pose).unwrap();
+    let bytes = crate::layout::as_bytes(&pose);
     assert_eq!(bytes.len(), core::mem::size_of::<Pose>());
     assert_eq!(&bytes[..8], &42u64.to_le_bytes());
     assert_eq!(&bytes[24..32], &1.5f64.to_le_bytes());

@@ -5,7 +5,16 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 /// Text of at most `N` bytes, zero-padded. Longer input is cut at a character boundary.
 #[repr(C)]
-#[derive(Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    ZeroCopySend,
+    zerocopy::IntoBytes,
+    zerocopy::FromBytes,
+    zerocopy::Immutable,
+)]
 pub struct FixedText<const N: usize> {
     /// The bytes, zero-padded at the end.
     pub bytes: [u8; N],

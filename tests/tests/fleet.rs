@@ -219,7 +219,7 @@ fn setpoint_hex(mode: u8, yaw_rad: f64, speed_mm_s: f64) -> String {
         speed_mm_s,
         ..HeadingSetpoint::default()
     };
-    hex(reckon_ipc_types::layout::as_bytes(&setpoint).expect("no padding"))
+    hex(reckon_ipc_types::layout::as_bytes(&setpoint))
 }
 
 /// A spin at full speed: what an attacker would send, in this build's layout, and the

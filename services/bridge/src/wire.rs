@@ -73,7 +73,7 @@ impl Envelope {
     /// The payload of `sample`: its bytes.
     pub fn payload<'a, T: Sample>(&self, sample: &'a T) -> &'a [u8] {
         // Every reckon type has no padding (the layout tests pin it), so this is never empty.
-        reckon_ipc_types::layout::as_bytes(sample).unwrap_or(&[])
+        reckon_ipc_types::layout::as_bytes(sample)
     }
 
     /// The sample in a received message.

@@ -187,7 +187,7 @@ mod tests {
 
     fn cdr(setpoint: &HeadingSetpoint) -> Vec<u8> {
         let mut bytes = CDR_HEADER.to_vec();
-        bytes.extend_from_slice(reckon_ipc_types::layout::as_bytes(setpoint).unwrap());
+        bytes.extend_from_slice(reckon_ipc_types::layout::as_bytes(setpoint));
         bytes
     }
 

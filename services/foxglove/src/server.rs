@@ -43,10 +43,9 @@ impl<T: Sample> Drain for TopicReader<T> {
     ) -> anyhow::Result<usize> {
         let topic = self.topic();
         self.drain(|sample| {
-            if let Some(bytes) = reckon_ipc_types::layout::as_bytes(sample) {
-                let forward = gate.admit(sample.header().published_ns);
-                views.on_sample(topic, bytes, sample.header(), forward, out);
-            }
+            let forward = gate.admit(sample.header().published_ns);
+            let bytes = reckon_ipc_types::layout::as_bytes(sample);
+            views.on_sample(topic, bytes, sample.header(), forward, out);
         })
     }
 }

@@ -310,7 +310,7 @@ mod tests {
         sample: &T,
         out: &mut Recorded,
     ) {
-        views.on_sample(topic, as_bytes(sample).unwrap(), sample.header(), true, out);
+        views.on_sample(topic, as_bytes(sample), sample.header(), true, out);
     }
 
     fn f64_at(bytes: &[u8], offset: usize) -> f64 {
@@ -326,13 +326,13 @@ mod tests {
         let (name, log_time, bytes) = &out.samples[0];
         assert_eq!((*name, *log_time), ("odometry/fused", 1010));
         assert_eq!(&bytes[..4], &CDR_HEADER);
-        assert_eq!(&bytes[4..], as_bytes(&sample).unwrap());
+        assert_eq!(&bytes[4..], as_bytes(&sample));
         let kinds: Vec<View> = out.views.iter().map(|v| v.0).collect();
         assert_eq!(kinds, vec![View::FusedPose, View::Transforms]);
         // Not forwarded (rate limit): the views still follow.
         views.on_sample(
             registry::FUSED_POSE,
-            as_bytes(&sample).unwrap(),
+            as_bytes(&sample),
             &sample.header,
             false,
             &mut out,

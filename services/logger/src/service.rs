@@ -23,15 +23,14 @@ impl<T: Sample> Recordable for TopicReader<T> {
     fn drain_into(&self, recorder: &mut Recorder) -> anyhow::Result<usize> {
         let topic = self.topic();
         self.drain_with_origin(|sample, origin| {
-            if let Some(bytes) = reckon_ipc_types::layout::as_bytes(sample) {
-                recorder.record(
-                    topic,
-                    bytes,
-                    sample.header(),
-                    origin,
-                    reckon_kit::monotonic_ns(),
-                );
-            }
+            let bytes = reckon_ipc_types::layout::as_bytes(sample);
+            recorder.record(
+                topic,
+                bytes,
+                sample.header(),
+                origin,
+                reckon_kit::monotonic_ns(),
+            );
         })
     }
 }

@@ -183,7 +183,7 @@ fn first_difference(recorded: &Pose, replayed: &Pose) -> Option<(&'static str, S
             replayed.header.acquired_ns.to_string(),
         ));
     }
-    let (a, b) = (as_bytes(recorded)?, as_bytes(replayed)?);
+    let (a, b) = (as_bytes(recorded), as_bytes(replayed));
     Pose::FIELDS
         .iter()
         .filter(|f| f.name != "header")

@@ -62,7 +62,7 @@ pub fn throughput() -> anyhow::Result<(f64, f64, f64)> {
                 reckon_ipc_types::layout::as_bytes(&pose),
             ),
         ] {
-            recorder.record(topic, bytes.unwrap_or(&[]), &sensors.header, 1, now);
+            recorder.record(topic, bytes, &sensors.header, 1, now);
         }
         if i % 66 == 0 {
             recorder.tick(now);

@@ -129,7 +129,7 @@ mod tests {
 
     fn record(recorder: &mut Recorder, origin: u64, sequence: u64) {
         let pose = Pose::default();
-        let payload = reckon_ipc_types::layout::as_bytes(&pose).unwrap();
+        let payload = reckon_ipc_types::layout::as_bytes(&pose);
         let header = SampleHeader {
             sequence,
             acquired_ns: sequence * 1_000,
