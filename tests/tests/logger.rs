@@ -28,6 +28,20 @@ fn check_files(harness: &Harness, dir: &std::path::Path) -> serde_json::Value {
     serde_json::from_slice(&output.stdout).expect("JSON from mcap_check.py")
 }
 
+/// Waits until the logger subscribes to the setpoints.
+fn wait_for_the_logger(node: &reckon_kit::IpcNode) {
+    let subscribed = wait_until(Duration::from_secs(10), || {
+        use iceoryx2::service::port_factory::PortFactory;
+        reckon_kit::topic::pubsub_service::<HeadingSetpoint>(
+            node,
+            registry::SETPOINT,
+            reckon_kit::topic::Access::OpenOnly,
+        )
+        .is_ok_and(|s| s.dynamic_config().number_of_subscribers() > 0)
+    });
+    assert!(subscribed, "the logger never subscribed");
+}
+
 #[test]
 fn an_independent_reader_decodes_every_message_as_it_was_published() {
     let harness = Harness::new("logger_decode", Duration::from_secs(120));
@@ -39,16 +53,7 @@ fn an_independent_reader_decodes_every_message_as_it_was_published() {
     let node = harness.node("test");
     let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT).unwrap();
     // Wait until the logger subscribes, then publish known samples.
-    let subscribed = wait_until(Duration::from_secs(10), || {
-        use iceoryx2::service::port_factory::PortFactory;
-        reckon_kit::topic::pubsub_service::<HeadingSetpoint>(
-            &node,
-            registry::SETPOINT,
-            reckon_kit::topic::Access::OpenOnly,
-        )
-        .is_ok_and(|s| s.dynamic_config().number_of_subscribers() > 0)
-    });
-    assert!(subscribed, "the logger never subscribed");
+    wait_for_the_logger(&node);
     let mut published = Vec::new();
     for i in 0..50u64 {
         let sample = HeadingSetpoint {
@@ -100,16 +105,7 @@ fn a_loss_the_logger_could_not_avoid_is_recorded_as_data_and_checked() {
     let logger = harness.spawn(logger);
     let node = harness.node("test");
     let mut setpoints = TopicPublisher::<HeadingSetpoint>::new(&node, registry::SETPOINT).unwrap();
-    let subscribed = wait_until(Duration::from_secs(10), || {
-        use iceoryx2::service::port_factory::PortFactory;
-        reckon_kit::topic::pubsub_service::<HeadingSetpoint>(
-            &node,
-            registry::SETPOINT,
-            reckon_kit::topic::Access::OpenOnly,
-        )
-        .is_ok_and(|s| s.dynamic_config().number_of_subscribers() > 0)
-    });
-    assert!(subscribed, "the logger never subscribed");
+    wait_for_the_logger(&node);
     let mut publish = |count: u64| {
         for _ in 0..count {
             setpoints
