@@ -69,6 +69,10 @@ enum Command {
         /// `cpu`: also run loaded (see above).
         #[arg(long, value_enum)]
         load: Option<pipeline::Load>,
+        /// With `--load`: only the idle/loaded table (its idle rows are the comparison
+        /// without load), not the side-by-side table with the serial ends first.
+        #[arg(long, requires = "load")]
+        loaded_only: bool,
     },
     /// CPU and memory of the whole stack, growth with watching tools, the logger at 10×.
     Cost {
@@ -194,8 +198,14 @@ fn main() -> anyhow::Result<()> {
         Command::Restart { kills, idle_s } => {
             println!("{}", daemon::restart_latency(&bin_dir(), kills, idle_s)?)
         }
-        Command::Loop { samples, load } => {
-            println!("{}", pipeline::loop_report(&bin_dir(), samples)?);
+        Command::Loop {
+            samples,
+            load,
+            loaded_only,
+        } => {
+            if !loaded_only {
+                println!("{}", pipeline::loop_report(&bin_dir(), samples)?);
+            }
             if load.is_some() {
                 println!("\n{}", pipeline::loaded_report(&bin_dir(), samples)?);
             }
