@@ -1,9 +1,9 @@
 //! Serves the simulated I2C bus on a Unix socket: one thread per client, one locked
 //! transaction per request (see `reckon_hmc5883l::sim_wire` for the framing).
 
+use crate::compass::Magnetometer;
 use anyhow::Context;
 use reckon_hmc5883l::sim_wire::{read_request, reply};
-use reckon_sim::compass::Magnetometer;
 use std::io::Write;
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
