@@ -2,9 +2,9 @@
 //! the network; echo and hz run over [`crate::watch`].
 
 use crate::remote::Remote;
+use crate::send::{self, Sink};
 use crate::watch::{self, Local};
-use anyhow::{Context, anyhow, bail};
-use iceoryx2::prelude::*;
+use anyhow::anyhow;
 use iceoryx2::service::port_factory::PortFactory;
 use reckon_ipc_types::registry::{self, TopicVisitor};
 use reckon_ipc_types::{Sample, TOPICS, Topic};
@@ -211,49 +211,36 @@ struct Publish<'a> {
     args: &'a PubArgs,
 }
 
+/// A topic of this computer's stack, ready once enough subscribers are connected.
+struct LocalSink<T: Sample> {
+    publisher: TopicPublisher<T>,
+    subscribers_wanted: usize,
+    service: reckon_kit::topic::PubSubFactory<T>,
+}
+
+impl<T: Sample> Sink<T> for LocalSink<T> {
+    fn ready(&mut self) -> anyhow::Result<bool> {
+        Ok(self.service.dynamic_config().number_of_subscribers() >= self.subscribers_wanted)
+    }
+
+    fn send(&mut self, sample: &T, _sequence: u64) -> anyhow::Result<()> {
+        // The publisher stamps the header (its own sequence, this computer's clock).
+        self.publisher
+            .publish(*sample, reckon_kit::monotonic_ns())
+            .map(|_| ())
+    }
+}
+
 impl TopicVisitor for Publish<'_> {
     type Output = anyhow::Result<()>;
     fn visit<T: Sample>(self, topic: &'static Topic) -> anyhow::Result<()> {
-        let sample: T = serde_json::from_str(&self.args.json)
-            .with_context(|| format!("the JSON does not fit {} ({})", topic.name, T::TYPE_NAME))?;
-        if !(self.args.rate > 0.0 && self.args.rate <= 10_000.0) {
-            bail!("--rate must be in (0, 10000], got {}", self.args.rate);
-        }
-        let mut publisher = TopicPublisher::<T>::new(self.node, topic)?;
-        let pubsub = pubsub_service::<T>(self.node, topic, Access::OpenOnly)?;
-        let waitset = reckon_kit::node::waitset()?;
-        let period = Duration::from_secs_f64(1.0 / self.args.rate);
-        let tick = waitset
-            .attach_interval(period)
-            .map_err(|error| anyhow!("{error:?}"))?;
-        let limit = self.args.count.unwrap_or(u64::MAX);
-        let mut sent = 0u64;
-        let mut failure = None;
-        while sent < limit {
-            let result = waitset.wait_and_process_once(|id| {
-                if id.has_event_from(&tick) {
-                    if pubsub.dynamic_config().number_of_subscribers()
-                        < self.args.wait_for_subscribers
-                    {
-                        return CallbackProgression::Continue;
-                    }
-                    match publisher.publish(sample, reckon_kit::monotonic_ns()) {
-                        Ok(_) => sent += 1,
-                        Err(error) => {
-                            failure = Some(error);
-                            return CallbackProgression::Stop;
-                        }
-                    }
-                }
-                CallbackProgression::Continue
-            });
-            if let Some(error) = failure.take() {
-                return Err(error);
-            }
-            if !reckon_kit::node::keep_running(result)? {
-                break;
-            }
-        }
+        let sample: T = send::parse_sample(&self.args.json, topic)?;
+        let mut sink = LocalSink {
+            publisher: TopicPublisher::<T>::new(self.node, topic)?,
+            subscribers_wanted: self.args.wait_for_subscribers,
+            service: pubsub_service::<T>(self.node, topic, Access::OpenOnly)?,
+        };
+        send::publish(&mut sink, &sample, self.args.rate, self.args.count, None)?;
         Ok(())
     }
 }

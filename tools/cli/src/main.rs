@@ -10,6 +10,7 @@ mod mission;
 mod remote;
 mod replay;
 mod report;
+mod send;
 mod stack;
 mod svg;
 mod swarm;

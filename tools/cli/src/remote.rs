@@ -3,7 +3,7 @@
 //! station or another robot.
 
 use crate::watch::{Arrival, Source};
-use anyhow::{Context, anyhow, bail};
+use anyhow::{anyhow, bail};
 use reckon_bridge::info::BridgeInfo;
 use reckon_bridge::keys;
 use reckon_bridge::session::ZenohArgs;
@@ -334,6 +334,36 @@ impl<T: Sample> Source<T> for Remote {
     }
 }
 
+/// A robot's command key: ready once a route to it exists (checked before the first sample).
+struct RemoteSink {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    envelope: Envelope,
+    key: String,
+}
+
+impl<T: Sample> crate::send::Sink<T> for RemoteSink {
+    fn ready(&mut self) -> anyhow::Result<bool> {
+        Ok(true)
+    }
+
+    fn send(&mut self, sample: &T, sequence: u64) -> anyhow::Result<()> {
+        // The header is this station's: its own sequence and clock (the bridge puts the
+        // deadline on the robot's clock).
+        let mut sample = *sample;
+        let now_ns = reckon_kit::monotonic_ns();
+        *sample.header_mut() = reckon_ipc_types::SampleHeader {
+            sequence,
+            acquired_ns: now_ns,
+            published_ns: now_ns,
+        };
+        self.publisher
+            .put(self.envelope.payload(&sample).to_vec())
+            .attachment(self.envelope.attachment().to_vec())
+            .wait()
+            .map_err(|e| anyhow!("sending on {}: {e}", self.key))
+    }
+}
+
 /// `reckon pub TOPIC JSON --remote ROBOT`: commands over the network.
 pub struct Publish<'a> {
     pub robot: &'a str,
@@ -358,10 +388,9 @@ impl TopicVisitor for Publish<'_> {
                     .join(", ")
             );
         }
-        let mut sample: T = serde_json::from_str(self.json)
-            .with_context(|| format!("the JSON does not fit {} ({})", topic.name, T::TYPE_NAME))?;
+        let sample: T = crate::send::parse_sample(self.json, topic)?;
         if !(self.rate > 0.0 && self.rate <= 1000.0) {
-            bail!("--rate must be in (0, 1000], got {}", self.rate);
+            bail!("--rate must be in (0, 1000] for a robot, got {}", self.rate);
         }
         let (session, station) = open_as(self.zenoh)?;
         // Under this station's name: the robot's access rules let only its certificate use it,
@@ -390,29 +419,13 @@ impl TopicVisitor for Publish<'_> {
                 _ => return Err(nobody(robot, &format!("nobody subscribes to {key}"))),
             }
         }
-        let envelope = Envelope::new();
-        let period = Duration::from_secs_f64(1.0 / self.rate);
-        let limit = self.count.unwrap_or(u64::MAX);
-        let stop = reckon_kit::signals::StopFlag::install()?;
-        let mut sequence = 0;
-        let mut next = Instant::now();
-        while sequence < limit && !stop.is_set() {
-            sequence += 1;
-            let now_ns = reckon_kit::monotonic_ns();
-            *sample.header_mut() = reckon_ipc_types::SampleHeader {
-                sequence,
-                acquired_ns: now_ns,
-                published_ns: now_ns,
-            };
-            publisher
-                .put(envelope.payload(&sample).to_vec())
-                .attachment(envelope.attachment().to_vec())
-                .wait()
-                .map_err(|e| anyhow!("sending on {key}: {e}"))?;
-            next += period;
-            std::thread::sleep(next.saturating_duration_since(Instant::now()));
-        }
-        eprintln!("reckon: sent {sequence} samples to {key}");
+        let mut sink = RemoteSink {
+            publisher,
+            envelope: Envelope::new(),
+            key: key.clone(),
+        };
+        let sent = crate::send::publish(&mut sink, &sample, self.rate, self.count, None)?;
+        eprintln!("reckon: sent {sent} samples to {key}");
         Ok(())
     }
 }
