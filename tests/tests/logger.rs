@@ -28,6 +28,17 @@ fn check_files(harness: &Harness, dir: &std::path::Path) -> serde_json::Value {
     serde_json::from_slice(&output.stdout).expect("JSON from mcap_check.py")
 }
 
+/// SIGTERMs the logger and checks that it ends cleanly (its file finished).
+fn stop_cleanly(harness: &Harness, logger: u32) {
+    harness.signal(logger, nix::sys::signal::Signal::SIGTERM);
+    assert!(
+        harness
+            .wait_exit(logger, Duration::from_secs(10))
+            .is_some_and(|s| s.success()),
+        "the logger ends cleanly on SIGTERM"
+    );
+}
+
 /// Waits until the logger subscribes to the setpoints.
 fn wait_for_the_logger(node: &reckon_kit::IpcNode) {
     let subscribed = wait_until(Duration::from_secs(10), || {
@@ -68,13 +79,7 @@ fn an_independent_reader_decodes_every_message_as_it_was_published() {
         std::thread::sleep(Duration::from_millis(5));
     }
     std::thread::sleep(Duration::from_millis(300));
-    harness.signal(logger, nix::sys::signal::Signal::SIGTERM);
-    assert!(
-        harness
-            .wait_exit(logger, Duration::from_secs(10))
-            .is_some_and(|s| s.success()),
-        "the logger ends cleanly on SIGTERM"
-    );
+    stop_cleanly(&harness, logger);
     let report = check_files(&harness, &dir);
     let decoded = report["setpoints"].as_array().unwrap();
     assert_eq!(decoded.len(), published.len(), "{report}");
@@ -123,13 +128,7 @@ fn a_loss_the_logger_could_not_avoid_is_recorded_as_data_and_checked() {
     std::thread::sleep(Duration::from_millis(500));
     publish(5);
     std::thread::sleep(Duration::from_millis(500));
-    harness.signal(logger, Signal::SIGTERM);
-    assert!(
-        harness
-            .wait_exit(logger, Duration::from_secs(10))
-            .is_some_and(|s| s.success()),
-        "the logger ends cleanly on SIGTERM"
-    );
+    stop_cleanly(&harness, logger);
 
     let report = check_files(&harness, &dir);
     let losses = report["losses"].as_array().unwrap();
