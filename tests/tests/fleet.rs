@@ -231,8 +231,8 @@ fn spin_bytes() -> (String, String) {
     )
 }
 
-/// The restarts of every service of robot `member`'s daemon.
-fn restarts(harness: &Harness, member: &str) -> u64 {
+/// The restarts of each service of robot `member`'s daemon, by name (a failure names which).
+fn restarts(harness: &Harness, member: &str) -> std::collections::BTreeMap<String, u64> {
     let mut command = harness.command("reckon");
     command
         .env("RECKON_PREFIX", format!("{}{member}_", harness.prefix))
@@ -248,8 +248,13 @@ fn restarts(harness: &Harness, member: &str) -> u64 {
         .as_array()
         .expect("services")
         .iter()
-        .map(|s| s["restarts"].as_u64().unwrap_or(0))
-        .sum()
+        .map(|s| {
+            (
+                s["name"].as_str().unwrap_or("?").to_string(),
+                s["restarts"].as_u64().unwrap_or(0),
+            )
+        })
+        .collect()
 }
 
 /// Runs the bare Zenoh peer in `member`'s namespace; its JSON report.
@@ -628,7 +633,7 @@ fn only_the_fleet_gets_a_session_and_only_operators_command() {
     assert_eq!(
         restarts(&harness, "r1"),
         restarts_before,
-        "a process restarted"
+        "a process restarted (restarts by service, after vs before)"
     );
     let (distance_m, turn_rad) = moved(r1_before, truth(&harness, "r1"));
     assert!(
