@@ -150,6 +150,10 @@ fn default_stable_after_s() -> f64 {
 fn default_ready_timeout_ms() -> u64 {
     5000
 }
+/// The shortest `heartbeat_timeout_ms` taken: three heartbeat periods.
+pub const MIN_HEARTBEAT_TIMEOUT_MS: u64 =
+    3 * reckon_kit::heartbeat::HEARTBEAT_PERIOD.as_millis() as u64;
+
 fn default_heartbeat_timeout_ms() -> u64 {
     1000
 }
@@ -331,6 +335,16 @@ pub fn validate(loaded: Loaded<DaemonConfig>) -> Result<Validated, ConfigError> 
             if value == 0 {
                 return Err(loaded.reject(&key(field), "must be positive"));
             }
+        }
+        if service.heartbeat_timeout_ms < MIN_HEARTBEAT_TIMEOUT_MS {
+            return Err(loaded.reject(
+                &key("heartbeat_timeout_ms"),
+                format!(
+                    "must be at least {MIN_HEARTBEAT_TIMEOUT_MS} ms: services beat every {} ms, \
+                     later when a beat waits for a wake-up to ride on",
+                    reckon_kit::heartbeat::HEARTBEAT_PERIOD.as_millis()
+                ),
+            ));
         }
         for dependency in &service.depends_on {
             if !config.services.contains_key(dependency) {
@@ -580,5 +594,12 @@ mod tests {
             error.contains("test.toml:3") && error.contains("backoff_jitter"),
             "{error}"
         );
+        let error =
+            check("[services.a]\ncommand = \"x\"\nheartbeat_timeout_ms = 150\n").unwrap_err();
+        assert!(
+            error.contains("test.toml:3") && error.contains("at least 300 ms"),
+            "{error}"
+        );
+        check("[services.a]\ncommand = \"x\"\nheartbeat_timeout_ms = 300\n").unwrap();
     }
 }

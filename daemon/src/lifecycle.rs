@@ -171,11 +171,14 @@ pub enum Input {
         code: Option<i32>,
         signal: Option<i32>,
     },
-    /// A heartbeat from `pid` carrying spawn generation `generation`; `standby` when its
-    /// state is `STANDBY`.
+    /// A heartbeat from `pid` carrying spawn generation `generation`, sent at `sent_ns` (its
+    /// `published_ns`: a beat that says nothing new wakes nobody and is read at the daemon's
+    /// next wake, so liveness counts from when it was sent, never later than now); `standby`
+    /// when its state is `STANDBY`.
     Heartbeat {
         pid: u32,
         generation: u32,
+        sent_ns: u64,
         standby: bool,
     },
     /// A control request, decoded and allowed by policy.
@@ -411,8 +414,9 @@ impl Lifecycle {
             Input::Heartbeat {
                 pid,
                 generation,
+                sent_ns,
                 standby,
-            } => self.on_heartbeat(pid, generation, standby, now_ns),
+            } => self.on_heartbeat(pid, generation, standby, sent_ns.min(now_ns), now_ns),
             Input::Control(command) => self.control(command, now_ns),
             Input::CleanupDone { ticket } => {
                 if self
@@ -988,7 +992,7 @@ impl Lifecycle {
         self.next_latch_ns = now;
     }
 
-    fn on_heartbeat(&mut self, pid: u32, generation: u32, standby: bool, now: u64) {
+    fn on_heartbeat(&mut self, pid: u32, generation: u32, standby: bool, sent: u64, now: u64) {
         if let Some(index) = self.services.iter().position(|s| {
             s.standby
                 .is_some_and(|sb| sb.process.pid == pid && sb.process.generation == generation)
@@ -1011,7 +1015,7 @@ impl Lifecycle {
                 );
                 return;
             }
-            sb.process.alive_until_ns = now + timeout_ns;
+            sb.process.alive_until_ns = sb.process.alive_until_ns.max(sent + timeout_ns);
             if !sb.ready {
                 sb.ready = true;
                 service.standby_failures = 0;
@@ -1035,12 +1039,14 @@ impl Lifecycle {
         let service = &mut self.services[index];
         let timeout_ns = ms(service.config.heartbeat_timeout_ms);
         match &mut service.phase {
-            Phase::Running(process) => process.alive_until_ns = now + timeout_ns,
+            Phase::Running(process) => {
+                process.alive_until_ns = process.alive_until_ns.max(sent + timeout_ns)
+            }
             // A promoted standby's last STANDBY beat, sent before the promotion reached it.
             Phase::Starting(_) if standby => {}
             Phase::Starting(process) => {
                 let mut process = *process;
-                process.alive_until_ns = now + timeout_ns;
+                process.alive_until_ns = sent + timeout_ns;
                 service.phase = Phase::Running(process);
                 let message = match service.crash_detected_ns.take() {
                     Some(crashed_ns) => {
@@ -1501,6 +1507,7 @@ mod tests {
             self.on(Input::Heartbeat {
                 pid: process.pid,
                 generation: process.generation,
+                sent_ns: self.now,
                 standby: false,
             })
         }
@@ -1515,6 +1522,7 @@ mod tests {
             self.on(Input::Heartbeat {
                 pid: process.pid,
                 generation: process.generation,
+                sent_ns: self.now,
                 standby,
             })
         }
@@ -1694,6 +1702,35 @@ mod tests {
     }
 
     #[test]
+    fn a_beat_read_late_counts_from_when_it_was_sent() {
+        // Beats that say nothing new are sent quietly and read at the daemon's next wake.
+        for (stamp, alive_ms) in [(Some(100u64), 1000u64), (None, 1800)] {
+            let mut rig = Rig::new(&[("a", "")]);
+            rig.up();
+            let process = rig.process("a");
+            let start = rig.now;
+            rig.advance(100);
+            // Read 800 ms after it was sent (or stamped in the future: counts as the read).
+            rig.advance(800);
+            rig.on(Input::Heartbeat {
+                pid: process.pid,
+                generation: process.generation,
+                sent_ns: stamp.map_or(u64::MAX, |ms_| start + ms(ms_)),
+                standby: false,
+            });
+            rig.advance(alive_ms + 100 - 900 - 50);
+            assert!(matches!(rig.phase("a"), Phase::Running(_)), "{stamp:?}");
+            rig.advance(100);
+            assert!(
+                matches!(rig.phase("a"), Phase::Killed(_)),
+                "{stamp:?}: alive {} ms after the sending: {:?}",
+                (rig.now - start) / 1_000_000 - 100,
+                rig.phase("a")
+            );
+        }
+    }
+
+    #[test]
     fn heartbeats_from_another_pid_or_generation_do_not_keep_a_hung_service_alive() {
         let mut rig = Rig::new(&[("a", "")]);
         rig.up();
@@ -1709,6 +1746,7 @@ mod tests {
                 rig.on(Input::Heartbeat {
                     pid,
                     generation,
+                    sent_ns: rig.now,
                     standby: false,
                 });
             }
@@ -2070,6 +2108,7 @@ mod tests {
         rig.on(Input::Heartbeat {
             pid: standby,
             generation,
+            sent_ns: rig.now,
             standby: true,
         });
         assert!(matches!(rig.phase("a"), Phase::Starting(_)));

@@ -423,7 +423,8 @@ impl Supervisor {
         let child_guard = waitset
             .attach_notification(&child_signals)
             .map_err(attach_error)?;
-        let heartbeat_guard = waitset
+        // A state change wakes the daemon; the heartbeats are drained on every wake (below).
+        let _heartbeat_guard = waitset
             .attach_notification(heartbeats.listener())
             .map_err(attach_error)?;
         let control_guard = waitset
@@ -438,7 +439,7 @@ impl Supervisor {
             .map_err(attach_error)?;
         self.announce();
         self.feed(Input::Timer);
-        let mut failure = None;
+        let mut beats = Vec::with_capacity(64);
         while !self.exit {
             let timeout_ns = self.core.next_deadline_ns().saturating_sub(monotonic_ns());
             // Rounded up a little, so that the wake finds the deadline passed.
@@ -448,22 +449,6 @@ impl Supervisor {
                     if id.has_event_from(&child_guard) {
                         child_signals.drain();
                         self.reap();
-                    }
-                    if id.has_event_from(&heartbeat_guard) {
-                        let mut beats = Vec::new();
-                        if let Err(error) = heartbeats.drain(|beat| {
-                            let standby = beat.state == heartbeat_state::STANDBY;
-                            beats.push((beat.pid, beat.generation, standby));
-                        }) {
-                            failure = Some(error);
-                        }
-                        for (pid, generation, standby) in beats {
-                            self.feed(Input::Heartbeat {
-                                pid,
-                                generation,
-                                standby,
-                            });
-                        }
                     }
                     if id.has_event_from(&control_guard)
                         && let Err(error) = control.serve(|request| self.control(request))
@@ -479,8 +464,22 @@ impl Supervisor {
                 },
                 timeout,
             );
-            if let Some(error) = failure.take() {
+            // Every wake: a beat that says nothing new is sent without a notification
+            // (`reckon_kit::heartbeat`), and the deadline that woke the daemon may be the
+            // one that beat moves.
+            beats.clear();
+            if let Err(error) = heartbeats.drain(|beat| {
+                beats.push(Input::Heartbeat {
+                    pid: beat.pid,
+                    generation: beat.generation,
+                    sent_ns: beat.header.published_ns,
+                    standby: beat.state == heartbeat_state::STANDBY,
+                });
+            }) {
                 tracing::error!("heartbeats: {error:#}");
+            }
+            for beat in beats.drain(..) {
+                self.feed(beat);
             }
             // Exits can race the signalfd; reaping on every wake costs little.
             self.reap();

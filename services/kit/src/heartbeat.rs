@@ -1,4 +1,11 @@
 //! The heartbeat every service publishes, which the daemon uses for readiness and hangs.
+//!
+//! A beat that changes the state (the first, a promotion, RUNNING ↔ DEGRADED, STOPPING)
+//! notifies and so wakes the daemon at once; a beat that repeats the state is sent quietly
+//! and read at the daemon's next wake (its liveness counts from the beat's publish time).
+//! A loop beats on whatever wakes it once a beat is due ([`HeartbeatPublisher::beat_if_due`])
+//! and waits at most [`HeartbeatPublisher::wait_ns`]: a service that wakes per sample never
+//! wakes for its heartbeat alone.
 
 use crate::{IpcNode, TopicPublisher};
 use reckon_ipc_types::{FixedText, Heartbeat, registry};
@@ -6,6 +13,10 @@ use std::time::Duration;
 
 /// How often a service beats.
 pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
+
+/// How long a due beat may wait for another wake-up to ride on before the loop wakes for it
+/// alone: beats are [`HEARTBEAT_PERIOD`] to [`HEARTBEAT_PERIOD`] + this apart.
+pub const BEAT_SLACK: Duration = Duration::from_millis(25);
 
 /// The environment variable in which the daemon hands a service its spawn generation.
 pub const GENERATION_ENV: &str = "RECKON_GENERATION";
@@ -25,6 +36,10 @@ pub struct HeartbeatPublisher {
     template: Heartbeat,
     /// A warm standby not promoted yet ([`crate::standby`]).
     standby: bool,
+    /// The state of the last beat sent (`None` before the first).
+    last_state: Option<u8>,
+    /// When the next beat is due [ns, monotonic].
+    next_due_ns: u64,
 }
 
 impl HeartbeatPublisher {
@@ -42,6 +57,8 @@ impl HeartbeatPublisher {
             publisher,
             template,
             standby,
+            last_state: None,
+            next_due_ns: 0,
         };
         // The first beat at once: the daemon takes it as "ready" and times restarts by it. A
         // standby's first beat comes from `standby::hold`, once every port is open.
@@ -70,13 +87,41 @@ impl HeartbeatPublisher {
         }
     }
 
-    /// Publishes one beat in `state` (see `heartbeat_state`).
+    /// Publishes one beat in `state` (see `heartbeat_state`) now, notifying the daemon when
+    /// the state is not the last beat's.
     pub fn beat(&mut self, state: u8) -> anyhow::Result<()> {
         let sample = Heartbeat {
             state,
             ..self.template
         };
-        self.publisher.publish(sample, crate::monotonic_ns())?;
+        let now = crate::monotonic_ns();
+        if self.last_state == Some(state) {
+            self.publisher.publish_quietly(sample, now)?;
+        } else {
+            self.publisher.publish(sample, now)?;
+        }
+        self.last_state = Some(state);
+        self.next_due_ns = now.saturating_add(HEARTBEAT_PERIOD.as_nanos() as u64);
         Ok(())
+    }
+
+    /// True once the next beat is due at `now_ns`.
+    pub fn due(&self, now_ns: u64) -> bool {
+        now_ns >= self.next_due_ns
+    }
+
+    /// Beats in `state` if a beat is due at `now_ns` (a failure is logged).
+    pub fn beat_if_due(&mut self, state: u8, now_ns: u64) {
+        if self.due(now_ns) {
+            self.beat_or_warn(state);
+        }
+    }
+
+    /// How long a loop may wait at `now_ns` before it must wake to beat [ns]: until the due
+    /// time and [`BEAT_SLACK`] more, for a wake-up of the loop's own to carry the beat.
+    pub fn wait_ns(&self, now_ns: u64) -> u64 {
+        self.next_due_ns
+            .saturating_add(BEAT_SLACK.as_nanos() as u64)
+            .saturating_sub(now_ns)
     }
 }

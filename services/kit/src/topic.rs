@@ -195,27 +195,49 @@ impl<T: Sample> TopicPublisher<T> {
 
     /// Stamps `sample` (sequence, `acquired_ns`, publish time now), sends it and notifies the
     /// listeners. Returns the header it carried. Does not allocate.
-    pub fn publish(&mut self, mut sample: T, acquired_ns: u64) -> anyhow::Result<SampleHeader> {
+    pub fn publish(&mut self, sample: T, acquired_ns: u64) -> anyhow::Result<SampleHeader> {
+        self.send(sample, acquired_ns, true)
+    }
+
+    /// [`TopicPublisher::publish`] without the notification: the sample waits in the queues
+    /// until each subscriber drains them for another reason (a heartbeat that says nothing
+    /// new wakes nobody).
+    pub fn publish_quietly(&mut self, sample: T, acquired_ns: u64) -> anyhow::Result<SampleHeader> {
+        self.send(sample, acquired_ns, false)
+    }
+
+    fn send(
+        &mut self,
+        mut sample: T,
+        acquired_ns: u64,
+        notify: bool,
+    ) -> anyhow::Result<SampleHeader> {
         let header = SampleHeader {
             sequence: self.next_sequence,
             acquired_ns,
             published_ns: crate::monotonic_ns(),
         };
         *sample.header_mut() = header;
-        self.publish_stamped(sample)?;
+        self.send_stamped(sample, notify)?;
         Ok(header)
     }
 
     /// Sends a sample whose header is already stamped (replay, relays). Advances the local
     /// sequence past the sample's.
     pub fn publish_stamped(&mut self, sample: T) -> anyhow::Result<()> {
+        self.send_stamped(sample, true)
+    }
+
+    fn send_stamped(&mut self, sample: T, notify: bool) -> anyhow::Result<()> {
         self.next_sequence = sample.header().sequence + 1;
         self.publisher
             .send_copy(sample)
             .map_err(|error| anyhow!("sending on {}: {error:?}", self.topic.name))?;
-        self.notifier
-            .notify()
-            .map_err(|error| anyhow!("notifying {}: {error:?}", self.topic.name))?;
+        if notify {
+            self.notifier
+                .notify()
+                .map_err(|error| anyhow!("notifying {}: {error:?}", self.topic.name))?;
+        }
         Ok(())
     }
 
