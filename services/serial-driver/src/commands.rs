@@ -1,6 +1,6 @@
 //! The command thread (I/O): waits on a WaitSet for wheel commands, the daemon's safe-stop
-//! latch, the dead-man deadline and the heartbeat tick, and writes Drive Direct as the
-//! [`Commander`] decides.
+//! latch and the dead-man deadline, writes Drive Direct as the [`Commander`] decides, and
+//! beats the heartbeat on those wake-ups (on its own only when none came).
 
 use crate::core::{Commander, LatchChange, Notice};
 use crate::frames::LatchStamp;
@@ -9,7 +9,6 @@ use crate::port::Shared;
 use iceoryx2::prelude::*;
 use reckon_config::serial::SerialConfig;
 use reckon_ipc_types::{SafeStop, WheelSpeedCommand, heartbeat_state, link_state, registry};
-use reckon_kit::heartbeat::HEARTBEAT_PERIOD;
 use reckon_kit::topic::SubscriberOptions;
 use reckon_kit::{HeartbeatPublisher, IpcNode, TopicSubscriber};
 use std::time::Duration;
@@ -38,9 +37,6 @@ pub fn run(
             Duration::from_millis(config.dead_man_ms),
         )
         .map_err(|e| anyhow::anyhow!("attach commands: {e}"))?;
-    let tick = waitset
-        .attach_interval(HEARTBEAT_PERIOD)
-        .map_err(|e| anyhow::anyhow!("attach tick: {e}"))?;
     let latch_guard = waitset
         .attach_notification(latch.listener())
         .map_err(|e| anyhow::anyhow!("attach latch: {e}"))?;
@@ -50,48 +46,39 @@ pub fn run(
     reckon_kit::standby::hold(&mut heartbeat)?;
     shared.start.wait();
     let mut failure: Option<anyhow::Error> = None;
-    let longest_ns = HEARTBEAT_PERIOD.as_nanos() as u64;
+    let drain_latch = |commander: &mut Commander| {
+        latch.drain(
+            |sample| match commander.on_latch(sample.latched == 1, sample.cleared_at_ns) {
+                Some(LatchChange::Latched) => tracing::warn!(
+                    "safe stop latched by the daemon ({} failed): wheels stopped, commands ignored",
+                    sample.cause.as_str()
+                ),
+                Some(LatchChange::Cleared) => tracing::info!("safe stop cleared by the daemon"),
+                None => {}
+            },
+        )
+    };
 
     loop {
-        // Wake for a command, the heartbeat tick, or the moment the current command stops
-        // being followed (its validity or the dead-man), whichever comes first.
-        let timeout =
-            Duration::from_nanos(commander.wait_ns(reckon_kit::monotonic_ns(), longest_ns));
+        // Wake for a command, the latch, or the moment the current command stops being
+        // followed (its validity or the dead-man), at the latest when a beat is due.
+        let now = reckon_kit::monotonic_ns();
+        let timeout = Duration::from_nanos(commander.wait_ns(now, heartbeat.wait_ns(now)));
         let result = waitset.wait_and_process_once_with_timeout(
             |id| {
                 let now = reckon_kit::monotonic_ns();
                 // The latch first: a command that arrives with it is already ignored.
-                if id.has_event_from(&latch_guard) || id.has_event_from(&tick) {
-                    let drained = latch.drain(|sample| {
-                        match commander.on_latch(sample.latched == 1, sample.cleared_at_ns) {
-                            Some(LatchChange::Latched) => tracing::warn!(
-                                "safe stop latched by the daemon ({} failed): wheels stopped, commands ignored",
-                                sample.cause.as_str()
-                            ),
-                            Some(LatchChange::Cleared) => {
-                                tracing::info!("safe stop cleared by the daemon")
-                            }
-                            None => {}
-                        }
-                    });
-                    if let Err(error) = drained {
-                        failure = Some(error);
-                        return CallbackProgression::Stop;
-                    }
-                }
-                if id.has_event_from(&command_guard)
-                    && let Err(error) =
-                        commands.drain(|command| commander.on_command(command, now))
+                if id.has_event_from(&latch_guard)
+                    && let Err(error) = drain_latch(&mut commander)
                 {
                     failure = Some(error);
                     return CallbackProgression::Stop;
                 }
-                if id.has_event_from(&tick) {
-                    let state = match shared.link() {
-                        link_state::UP => heartbeat_state::RUNNING,
-                        _ => heartbeat_state::DEGRADED,
-                    };
-                    heartbeat.beat_or_warn(state);
+                if id.has_event_from(&command_guard)
+                    && let Err(error) = commands.drain(|command| commander.on_command(command, now))
+                {
+                    failure = Some(error);
+                    return CallbackProgression::Stop;
                 }
                 CallbackProgression::Continue
             },
@@ -99,6 +86,14 @@ pub fn run(
         );
         if let Some(error) = failure.take() {
             return Err(error);
+        }
+        if heartbeat.due(reckon_kit::monotonic_ns()) {
+            // With each beat the latch is read again too, notified or not.
+            drain_latch(&mut commander)?;
+            heartbeat.beat_or_warn(match shared.link() {
+                link_state::UP => heartbeat_state::RUNNING,
+                _ => heartbeat_state::DEGRADED,
+            });
         }
         let step = commander.step(
             reckon_kit::monotonic_ns(),

@@ -43,14 +43,17 @@ impl Default for Shared {
 
 impl Shared {
     /// Writes to the robot if the port is open; a failed write is the reader's to notice.
+    /// Returns once the kernel has the bytes: waiting for them to leave the UART too
+    /// (`tcdrain`) would block the command thread for their transmission time.
     pub fn write(&self, bytes: &[u8]) -> bool {
+        self.with_port(|port| port.write_all(bytes))
+    }
+
+    fn with_port(&self, io: impl FnOnce(&mut TTYPort) -> std::io::Result<()>) -> bool {
         let Ok(mut guard) = self.writer.lock() else {
             return false;
         };
-        match guard.as_mut() {
-            Some(port) => port.write_all(bytes).and_then(|_| port.flush()).is_ok(),
-            None => false,
-        }
+        guard.as_mut().is_some_and(|port| io(port).is_ok())
     }
 
     /// The port to write to (`None`: it is closed).
@@ -105,11 +108,13 @@ impl Shared {
         self.stop.load(Ordering::Relaxed)
     }
 
-    /// Wheels stopped, stream paused, robot back to Passive; false if the port is not open.
+    /// Wheels stopped, stream paused, robot back to Passive, and every byte sent
+    /// (`tcdrain`: the process may end next); false if the port is not open.
     pub fn stop_robot(&self) -> bool {
         self.write(oi::drive_direct(0, 0).as_slice())
             && self.write(oi::pause_resume(false).as_slice())
             && self.write(oi::start().as_slice())
+            && self.with_port(|port| port.flush())
     }
 }
 
