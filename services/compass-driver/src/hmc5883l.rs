@@ -6,6 +6,9 @@
 use embedded_hal::i2c::{Error as _, ErrorKind, I2c, NoAcknowledgeSource};
 pub use reckon_hmc5883l::*;
 
+/// Registers one poll reads: status, the ID, CRA, CRB, mode, then the six data registers.
+const POLL_LEN: usize = 13;
+
 /// One measurement as read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Reading {
@@ -240,33 +243,50 @@ impl<I: I2c> Hmc5883l<I> {
         Ok(status_byte[0])
     }
 
-    /// The newest measurement if RDY is set, else `None`. Reads the six data registers in one
-    /// transfer (which unlocks them) and labels the reading with its gain.
+    /// The newest measurement if RDY is set, else `None`, in one transfer: 13 registers
+    /// from the status on, which the pointer walks as status, the ID (0x0A–0x0C), wraps to
+    /// CRA, CRB and mode (0x00–0x02), then the six data registers (reading the last of them
+    /// unlocks the data and sends the pointer back to 0x03). The ID is checked on the way:
+    /// a read that does not say "H43" came from a sick bus or another device. The reading is
+    /// labelled with its gain.
     pub fn read_if_ready(&mut self) -> Result<Option<Reading>, DriverError<I::Error>> {
-        if self.status()? & status::RDY == 0 {
+        let mut registers = [0u8; POLL_LEN];
+        self.read_registers(register::STATUS, &mut registers)?;
+        let id = [registers[1], registers[2], registers[3]];
+        if id != ID {
+            return Err(DriverError::WrongId { found: id });
+        }
+        if registers[0] & status::RDY == 0 {
             return Ok(None);
         }
-        self.read_data().map(Some)
+        let mut data = [0u8; 6];
+        data.copy_from_slice(&registers[POLL_LEN - 6..]);
+        Ok(Some(self.reading(&data)))
     }
 
     /// Reads the six data registers now.
     pub fn read_data(&mut self) -> Result<Reading, DriverError<I::Error>> {
         let mut data = [0u8; 6];
         self.read_registers(register::DATA_X_MSB, &mut data)?;
-        let (x, y, z) = decode_data(&data);
+        Ok(self.reading(&data))
+    }
+
+    /// The reading of the six data registers' bytes (X, Z, Y, big-endian).
+    fn reading(&mut self, data: &[u8; 6]) -> Reading {
+        let (x, y, z) = decode_data(data);
         let overflow = [x, y, z].contains(&OVERFLOW_COUNTS);
         if overflow {
             self.overflow_count = self.overflow_count.wrapping_add(1);
         }
         let gain = self.gain_of_next;
         self.gain_of_next = self.gain_set;
-        Ok(Reading {
+        Reading {
             x_counts: x,
             y_counts: y,
             z_counts: z,
             gain,
             overflow,
-        })
+        }
     }
 
     /// The datasheet's positive self test at gain 5, then `restore` again. `wait` sleeps the

@@ -53,21 +53,18 @@ where
     let mut acquisition = Acquisition::new(settings.device.rate.hz());
     let mut driver: Option<Hmc5883l<I>> = None;
     let mut overflow_count = 0u32;
-    let mut next_heartbeat_ns = 0u64;
     let mut last_error = Limiter::default();
     let mut last_sample = Compass::default();
 
     while !stop.is_set() {
         let now = reckon_kit::monotonic_ns();
-        if now >= next_heartbeat_ns {
-            let state = if acquisition.connected() {
-                heartbeat_state::RUNNING
-            } else {
-                heartbeat_state::DEGRADED
-            };
-            heartbeat.beat_or_warn(state);
-            next_heartbeat_ns = now + reckon_kit::heartbeat::HEARTBEAT_PERIOD.as_nanos() as u64;
-        }
+        // The beat rides on the polls (75 Hz by default).
+        let state = if acquisition.connected() {
+            heartbeat_state::RUNNING
+        } else {
+            heartbeat_state::DEGRADED
+        };
+        heartbeat.beat_if_due(state, now);
 
         let dropped = match (acquisition.due(now), driver.as_mut()) {
             (Due::Connect, _) => {
@@ -136,8 +133,10 @@ where
             }
         }
 
-        let wake_ns = acquisition.wake_ns().min(next_heartbeat_ns);
         let now = reckon_kit::monotonic_ns();
+        let wake_ns = acquisition
+            .wake_ns()
+            .min(now.saturating_add(heartbeat.wait_ns(now)));
         if wake_ns > now {
             std::thread::sleep(Duration::from_nanos(wake_ns - now));
         }
