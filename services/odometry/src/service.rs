@@ -1,4 +1,5 @@
-//! The estimator's loop (I/O): wakes on `create2/sensors` and `compass/heading`, publishes
+//! The estimator's loop (I/O): wakes on `create2/sensors` (and fuses the `compass/heading`
+//! samples queued since the last frame first), publishes
 //! both poses stamped with the input's acquisition time, and stores its checkpoint (a mapped
 //! file: a memory copy per step) so that a restart resumes it.
 
@@ -6,7 +7,7 @@ use crate::checkpoint_file::{self, CheckpointFile, Resumed};
 use crate::ekf::EkfParams;
 use crate::estimator::{CalibrationPrior, Checkpoint, Estimator};
 use reckon_ipc_types::{Compass, Create2Sensors, Pose, heartbeat_state, registry};
-use reckon_kit::topic::SubscriberOptions;
+use reckon_kit::topic::{SubscriberOptions, TopicReader};
 use reckon_kit::{HeartbeatPublisher, IpcNode, Prefix, TopicPublisher, TopicSubscriber};
 use std::path::Path;
 
@@ -81,7 +82,10 @@ pub fn run(
             history: 0,
         },
     )?;
-    let compass = TopicSubscriber::<Compass>::new(
+    // Not woken by the compass (75 Hz): its samples wait in the queue and are fused, in
+    // order, at the next sensor frame, before it. That is the order in which they would have
+    // been fused on arrival too (nothing else happens in between), at half the wake-ups.
+    let compass = TopicReader::<Compass>::new(
         &node,
         registry::COMPASS_HEADING,
         SubscriberOptions {
@@ -96,9 +100,6 @@ pub fn run(
     let waitset = node.waitset()?;
     let sensors_guard = waitset
         .attach_notification(sensors.listener())
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let compass_guard = waitset
-        .attach_notification(compass.listener())
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     // A standby waits here, its ports open, until the active estimator is gone: the
     // checkpoint is that one's until then. (A standby never starts at the origin.)
@@ -132,14 +133,12 @@ pub fn run(
         &mut last_input_ns,
         health,
         |last_input_ns, id| {
-            if id.has_event_from(&compass_guard) {
-                compass.drain(|sample| {
-                    estimator.on_compass(sample);
-                })?;
-            }
             if !id.has_event_from(&sensors_guard) {
                 return Ok(());
             }
+            compass.drain(|sample| {
+                estimator.on_compass(sample);
+            })?;
             let mut failure = None;
             sensors.drain(|sample| {
                 let Some(estimates) = estimator.on_sensors(sample) else {
