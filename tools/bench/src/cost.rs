@@ -22,17 +22,44 @@ pub struct ProcessCost {
     pub cpu_percent: f64,
     /// RSS at the end.
     pub rss_kib: u64,
+    /// Times per second one of its threads went to sleep and was woken again (voluntary
+    /// context switches): what costs CPU in an event-driven process.
+    pub wakeups_per_s: f64,
 }
 
+/// Voluntary context switches of every thread of `pid` so far.
+fn voluntary_switches(pid: u32) -> Option<u64> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
+    let mut total = 0;
+    for task in tasks.flatten() {
+        let status = std::fs::read_to_string(task.path().join("status")).unwrap_or_default();
+        total += status
+            .lines()
+            .find_map(|line| line.strip_prefix("voluntary_ctxt_switches:"))
+            .and_then(|count| count.trim().parse::<u64>().ok())
+            .unwrap_or(0);
+    }
+    Some(total)
+}
+
+/// The executable's name, "(standby)" added for a warm standby.
 fn executable(pid: u32) -> String {
-    std::fs::read(format!("/proc/{pid}/cmdline"))
+    let name = std::fs::read(format!("/proc/{pid}/cmdline"))
         .ok()
         .and_then(|c| {
             let first = c.split(|b| *b == 0).next()?.to_vec();
             let path = String::from_utf8_lossy(&first).to_string();
             Some(path.rsplit('/').next().unwrap_or(&path).to_string())
         })
-        .unwrap_or_else(|| format!("pid {pid}"))
+        .unwrap_or_else(|| format!("pid {pid}"));
+    let standby = format!("{}=1", reckon_kit::standby::STANDBY_ENV);
+    let is_standby = std::fs::read(format!("/proc/{pid}/environ"))
+        .is_ok_and(|environ| environ.split(|b| *b == 0).any(|v| v == standby.as_bytes()));
+    if is_standby {
+        format!("{name} (standby)")
+    } else {
+        name
+    }
 }
 
 fn children(pid: u32) -> Vec<u32> {
@@ -45,7 +72,10 @@ fn children(pid: u32) -> Vec<u32> {
 
 /// CPU of `pids` over `seconds` while `during` runs every 100 ms.
 fn measure(pids: &[u32], seconds: f64, mut during: impl FnMut()) -> Vec<ProcessCost> {
-    let before: Vec<Option<f64>> = pids.iter().map(|p| cpu_seconds(*p)).collect();
+    let before: Vec<(Option<f64>, Option<u64>)> = pids
+        .iter()
+        .map(|p| (cpu_seconds(*p), voluntary_switches(*p)))
+        .collect();
     let start = Instant::now();
     while start.elapsed().as_secs_f64() < seconds {
         during();
@@ -54,10 +84,14 @@ fn measure(pids: &[u32], seconds: f64, mut during: impl FnMut()) -> Vec<ProcessC
     let elapsed = start.elapsed().as_secs_f64();
     pids.iter()
         .zip(before)
-        .map(|(pid, before)| ProcessCost {
+        .map(|(pid, (cpu_before, switches_before))| ProcessCost {
             name: executable(*pid),
-            cpu_percent: match (before, cpu_seconds(*pid)) {
+            cpu_percent: match (cpu_before, cpu_seconds(*pid)) {
                 (Some(a), Some(b)) => (b - a) / elapsed * 100.0,
+                _ => f64::NAN,
+            },
+            wakeups_per_s: match (switches_before, voluntary_switches(*pid)) {
+                (Some(a), Some(b)) => b.saturating_sub(a) as f64 / elapsed,
                 _ => f64::NAN,
             },
             rss_kib: rss_kib(*pid).unwrap_or(0),
@@ -298,8 +332,8 @@ pub fn logger_at(
     Ok((cpu, rss, published, mine, check.missing()))
 }
 
-/// The Markdown section: the whole stack's cost, its growth with watchers, the logger at 10×.
-pub fn report(bin_dir: &Path, seconds: f64, samples: usize) -> anyhow::Result<String> {
+/// The Markdown table of the whole stack's cost over `seconds`, with its explanation.
+pub fn stack_report(bin_dir: &Path, seconds: f64) -> anyhow::Result<String> {
     eprintln!("  the whole stack, {seconds:.0} s");
     let (costs, _) = whole_stack(bin_dir, seconds, Watchers::NONE, &StackExtras::default())?;
     let total: f64 = costs.iter().map(|c| c.cpu_percent).sum();
@@ -312,11 +346,30 @@ pub fn report(bin_dir: &Path, seconds: f64, samples: usize) -> anyhow::Result<St
         .iter()
         .map(|c| {
             format!(
-                "| {} | {:.2} % | {} KiB |",
-                c.name, c.cpu_percent, c.rss_kib
+                "| {} | {:.2} % | {:.1} | {} KiB |",
+                c.name, c.cpu_percent, c.wakeups_per_s, c.rss_kib
             )
         })
         .collect();
+    let robot_wakeups: f64 = costs
+        .iter()
+        .filter(|c| c.name != "reckon-sim")
+        .map(|c| c.wakeups_per_s)
+        .sum();
+    Ok(format!(
+        "The whole simulator stack (`reckond` with its embedded configuration) for {seconds:.0} s, the robot \
+driving a square at 150 mm/s, the Create 2 streaming at 66.7 Hz and the compass at 75 Hz; CPU from \
+/proc utime+stime (10 ms ticks) as % of one core; wake-ups: voluntary context switches of all its \
+threads per second; RSS at the end.\n\n\
+| process | CPU | wake-ups/s | RSS |\n|---|---|---|---|\n{}\n| **total** | **{total:.2} %** | | |\n| total without the simulator (what runs on the robot) | **{without_sim:.2} %** | **{robot_wakeups:.0}** | |\n\n\
+Target: the robot's processes (without the simulator) under 2.5 % of one core.",
+        rows.join("\n"),
+    ))
+}
+
+/// The Markdown section: the whole stack's cost, its growth with watchers, the logger at 10×.
+pub fn report(bin_dir: &Path, seconds: f64, samples: usize) -> anyhow::Result<String> {
+    let stack = stack_report(bin_dir, seconds)?;
     let mut growth = vec![
         "| extra subscribers on every topic | loop median | loop p99 | stack CPU (robot's processes) | the watchers' own CPU |".to_string(),
         "|---|---|---|---|---|".to_string(),
@@ -359,11 +412,7 @@ pub fn report(bin_dir: &Path, seconds: f64, samples: usize) -> anyhow::Result<St
         ));
     }
     Ok(format!(
-        "The whole simulator stack (`reckond` with its embedded configuration) for {seconds:.0} s, the robot \
-driving a square at 150 mm/s, the Create 2 streaming at 66.7 Hz and the compass at 75 Hz; CPU from \
-/proc utime+stime (10 ms ticks) as % of one core, RSS at the end.\n\n\
-| process | CPU | RSS |\n|---|---|---|\n{}\n| **total** | **{total:.2} %** | |\n| total without the simulator (what runs on the robot) | **{without_sim:.2} %** | |\n\n\
-Target: under 3 % of one core in total.\n\n\
+        "{stack}\n\n\
 ### Cost growth with tools watching\n\n\
 Extra `reckon-bench watch` processes, each subscribed to every sensor, pose and command topic, \
 drained on a 20 ms timer as the tools do by default (no listener), and, for comparison, woken on \
@@ -372,7 +421,6 @@ every sample (`--wake`). Loop latency: the three-hop measurement of the section 
 ### Logger at 10× the normal rate\n\n\
 This process publishes sensors, both poses, truth and wheel commands at 66.7 Hz and at 667 Hz into a \
 real `reckon-logger` for {:.0} s; missing = sequence gaps over its files (`reckon log check`).\n\n{}",
-        rows.join("\n"),
         samples / 2,
         seconds / 2.0,
         growth.join("\n"),

@@ -82,6 +82,9 @@ enum Command {
         /// Loops to time per watcher count (half this).
         #[arg(long, default_value_t = 2000)]
         samples: usize,
+        /// Only the whole stack's table (`--seconds` long), not the watchers and the logger.
+        #[arg(long)]
+        stack_only: bool,
     },
     /// The Zenoh bridge: publish → ground-station latency and the robot-side CPU of bridging.
     Bridge {
@@ -210,8 +213,17 @@ fn main() -> anyhow::Result<()> {
                 println!("\n{}", pipeline::loaded_report(&bin_dir(), samples)?);
             }
         }
-        Command::Cost { seconds, samples } => {
-            println!("{}", cost::report(&bin_dir(), seconds, samples)?)
+        Command::Cost {
+            seconds,
+            samples,
+            stack_only,
+        } => {
+            let report = if stack_only {
+                cost::stack_report(&bin_dir(), seconds)?
+            } else {
+                cost::report(&bin_dir(), seconds, samples)?
+            };
+            println!("{report}")
         }
         Command::Bridge { seconds } => println!("{}", bridge::report(&bin_dir(), seconds)?),
         Command::Foxglove { seconds } => println!("{}", foxglove::report(&bin_dir(), seconds)?),
