@@ -542,19 +542,22 @@ impl<T: Sample> TopicSubscriber<T> {
         self.reader.publisher_count()
     }
 
-    /// Clears pending wake-ups, then hands every queued sample to `on_sample`, oldest first.
-    /// Returns how many there were.
+    /// Hands every queued sample to `on_sample`, oldest first, then clears the pending
+    /// wake-ups and looks once more. Returns how many there were.
     pub fn drain(&self, mut on_sample: impl FnMut(&T)) -> anyhow::Result<usize> {
         self.drain_with_origin(|sample, _| on_sample(sample))
     }
 
     /// [`TopicSubscriber::drain`], with each sample's origin (see
     /// [`TopicReader::drain_with_origin`]).
-    pub fn drain_with_origin(&self, on_sample: impl FnMut(&T, u64)) -> anyhow::Result<usize> {
-        // Consume the notifications first, so a sample sent after the receive loop still
-        // wakes the WaitSet again.
+    ///
+    /// The samples come first and the wake-ups' bookkeeping (a system call) after them, so a
+    /// control loop answers before it: the receive after the clearing hands on a sample that
+    /// came in between, and one sent after that notifies again, so no wake-up is lost.
+    pub fn drain_with_origin(&self, mut on_sample: impl FnMut(&T, u64)) -> anyhow::Result<usize> {
+        let first = self.reader.drain_with_origin(&mut on_sample)?;
         let _ = self.listener.try_wait(|_| {});
-        self.reader.drain_with_origin(on_sample)
+        Ok(first + self.reader.drain_with_origin(&mut on_sample)?)
     }
 
     /// The newest queued sample, dropping older ones (and the pending wake-ups).
