@@ -24,6 +24,7 @@ use reckon_serial_driver::oi;
 use std::os::fd::AsFd;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 /// Sizes of the three hops' messages: a sensor sample, a pose, a wheel command.
@@ -124,6 +125,72 @@ fn start_hogs() -> anyhow::Result<Children> {
     }
     std::thread::sleep(Duration::from_millis(300));
     Ok(hogs)
+}
+
+/// Loops run and not counted before a pipeline's first measured loop.
+const WARMUP: usize = 100;
+/// Loops run and not counted before each block of an interleaved run.
+const BLOCK_WARMUP: usize = 10;
+
+/// When a pipeline measures its loops.
+pub enum Turns {
+    /// All of them at once, after the warm-up.
+    All(usize),
+    /// In blocks: after the warm-up it says so (an empty answer), then runs a block of the
+    /// size asked for whenever asked and answers with its latencies, until nobody asks.
+    Blocks {
+        /// Block sizes, from the coordinator.
+        ask: mpsc::Receiver<usize>,
+        /// Each block's latencies [µs], to the coordinator.
+        answer: mpsc::Sender<Vec<f64>>,
+    },
+}
+
+impl Turns {
+    /// Runs `one_loop` (one loop's latency [µs], `None` when it never came back) as the turns
+    /// say: the latencies of [`Turns::All`], nothing for [`Turns::Blocks`] (sent as they come).
+    fn run(
+        self,
+        mut one_loop: impl FnMut() -> anyhow::Result<Option<f64>>,
+    ) -> anyhow::Result<Vec<f64>> {
+        for _ in 0..WARMUP {
+            one_loop()?;
+        }
+        let mut block = |loops: usize| -> anyhow::Result<Vec<f64>> {
+            let mut latencies = Vec::with_capacity(loops);
+            for _ in 0..loops {
+                latencies.extend(one_loop()?);
+            }
+            Ok(latencies)
+        };
+        match self {
+            Turns::All(loops) => block(loops),
+            Turns::Blocks { ask, answer } => {
+                let _ = answer.send(Vec::new());
+                while let Ok(loops) = ask.recv() {
+                    block(BLOCK_WARMUP)?;
+                    if answer.send(block(loops)?).is_err() {
+                        break;
+                    }
+                }
+                Ok(Vec::new())
+            }
+        }
+    }
+}
+
+/// The summary of `samples` loops' `latencies`, refused when fewer than half came back.
+fn loop_summary(mut latencies: Vec<f64>, samples: usize) -> anyhow::Result<Summary> {
+    anyhow::ensure!(
+        latencies.len() > samples / 2,
+        "only {} of {samples} loops came back",
+        latencies.len()
+    );
+    let missed = missed(&latencies, samples);
+    Ok(Summary {
+        missed,
+        ..summarise(&mut latencies)
+    })
 }
 
 /// Missed periods of a loop run: answers later than one period, and loops never answered.
@@ -482,6 +549,18 @@ pub fn reckon_three_hops(
     samples: usize,
     watchers: Watchers,
 ) -> anyhow::Result<Summary> {
+    loop_summary(
+        reckon_three_hops_turns(bin_dir, Turns::All(samples), watchers)?,
+        samples,
+    )
+}
+
+/// [`reckon_three_hops`]' loops as `turns` say.
+fn reckon_three_hops_turns(
+    bin_dir: &Path,
+    turns: Turns,
+    watchers: Watchers,
+) -> anyhow::Result<Vec<f64>> {
     let run = LoopRun::start(bin_dir, "hops", watchers, None)?;
     let _driver = ThisThreadRealtime::raise(40)?;
     let node = IpcNode::new(&Prefix::new(&run.prefix)?, "bench")?;
@@ -500,8 +579,6 @@ pub fn reckon_three_hops(
     let guard = waitset
         .attach_deadline(wheels.listener(), Duration::from_millis(50))
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let mut latencies = Vec::with_capacity(samples);
-    let warmup = 100;
     let mut next_setpoint = Instant::now();
     let mut sample = Create2Sensors {
         link_state: link_state::UP,
@@ -509,50 +586,45 @@ pub fn reckon_three_hops(
         oi_mode: 2,
         ..Create2Sensors::default()
     };
-    for index in 0..(samples + warmup) as u64 {
+    let mut index = 0u64;
+    let latencies = turns.run(|| {
         if Instant::now() >= next_setpoint {
             hold_setpoint(&mut setpoints)?;
             next_setpoint = Instant::now() + Duration::from_millis(100);
         }
         let _ = wheels.drain(|_| {});
+        index += 1;
         sample.left_encoder_counts = (index * 3) as u16;
         sample.right_encoder_counts = (index * 3) as u16;
         let sent = monotonic_ns();
         sample.header.acquired_ns = sent;
         sensors.publish(sample, sent)?;
-        let mut got = false;
+        let mut latency = None;
         let mut timed_out = false;
-        while !got && !timed_out {
+        while latency.is_none() && !timed_out {
             waitset
                 .wait_and_process_once(|id| {
                     if id.has_missed_deadline(&guard) {
                         timed_out = true;
                     }
                     let received = monotonic_ns();
+                    let mut got = false;
                     let _ = wheels.drain(|_| got = true);
-                    if got && index >= warmup as u64 {
-                        latencies.push((received - sent) as f64 / 1e3);
+                    if got {
+                        latency = Some((received - sent) as f64 / 1e3);
                     }
                     CallbackProgression::Continue
                 })
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
         }
         std::thread::sleep(PERIOD);
-    }
+        Ok(latency)
+    });
     drop(guard);
     drop((sensors, setpoints, wheels));
     drop(node);
     drop(run);
-    anyhow::ensure!(
-        latencies.len() > samples / 2,
-        "only {} of {samples} loops came back",
-        latencies.len()
-    );
-    let missed = missed(&latencies, samples);
-    Ok(Summary {
-        missed,
-        ..summarise(&mut latencies)
-    })
+    latencies
 }
 
 /// Where relay `hop` (1 or 2) of a run reads and writes.
@@ -592,6 +664,11 @@ pub fn relay(args: &RelayArgs) -> anyhow::Result<()> {
 
 /// The three hops over `transport`: this process sends hop 0 and receives hop 3 [µs].
 pub fn three_hops(transport: Transport, samples: usize) -> anyhow::Result<Summary> {
+    loop_summary(three_hops_turns(transport, Turns::All(samples))?, samples)
+}
+
+/// [`three_hops`]' loops as `turns` say.
+fn three_hops_turns(transport: Transport, turns: Turns) -> anyhow::Result<Vec<f64>> {
     let run_name = format!("brelay{}_{:?}_", std::process::id(), transport).to_lowercase();
     let run_dir = std::env::temp_dir().join(&run_name);
     std::fs::create_dir_all(&run_dir)?;
@@ -613,47 +690,95 @@ pub fn three_hops(transport: Transport, samples: usize) -> anyhow::Result<Summar
             .spawn()
             .context("spawning a relay")
     };
-    let mut latencies = Vec::with_capacity(samples);
-    let warmup = 100u64;
-    let result = (|| -> anyhow::Result<()> {
+    let result = (|| -> anyhow::Result<Vec<f64>> {
         let mut ends = hops::open(transport, &run, port, Position::Source, HOP_BYTES[0])?;
         let _children = Children(vec![spawn(1)?, spawn(2)?]);
         ends.wait_until_connected(Duration::from_secs(20))?;
-        for index in 0..samples as u64 + warmup {
+        let mut index = 0u64;
+        turns.run(|| {
+            index += 1;
             let sent = monotonic_ns();
             ends.outbox.send(index)?;
             // This loop's answer (or an event's wake-up); a late one of an earlier loop is
             // skipped.
+            let mut latency = None;
             loop {
                 match ends.inbox.recv(Duration::from_millis(100))? {
                     Got::Index(answer) if answer != index => continue,
                     Got::Index(_) | Got::Wake => {
-                        if index >= warmup {
-                            latencies.push((monotonic_ns() - sent) as f64 / 1e3);
-                        }
+                        latency = Some((monotonic_ns() - sent) as f64 / 1e3);
                     }
                     Got::Nothing => {}
                 }
                 break;
             }
             std::thread::sleep(PERIOD);
-        }
-        Ok(())
+            Ok(latency)
+        })
     })();
     if transport == Transport::Event {
         reckon_kit::node::remove_stack_files(&run);
     }
     let _ = std::fs::remove_dir_all(&run_dir);
-    result?;
-    anyhow::ensure!(
-        latencies.len() > samples / 2,
-        "only {} of {samples} messages came back",
-        latencies.len()
-    );
-    let missed = missed(&latencies, samples);
-    Ok(Summary {
-        missed,
-        ..summarise(&mut latencies)
+    result
+}
+
+/// reckon's three hops and the three comparison pipelines, idle, interleaved: all four set up
+/// at once (each waits, blocked, while not measuring), then `blocks` rounds in which each runs
+/// `samples / blocks` loops in turn (after [`BLOCK_WARMUP`] uncounted ones), so that the
+/// machine's drift over the minutes of the run falls on all of them alike. In the order
+/// reckon, UDS, Zenoh, bare events.
+pub fn interleaved(bin_dir: &Path, samples: usize, blocks: usize) -> anyhow::Result<[Summary; 4]> {
+    let blocks = blocks.clamp(1, samples.max(1));
+    std::thread::scope(|scope| {
+        let mut pipelines = Vec::new();
+        for which in 0..4 {
+            let (ask, asked) = mpsc::channel::<usize>();
+            let (answer, answers) = mpsc::channel::<Vec<f64>>();
+            let turns = Turns::Blocks { ask: asked, answer };
+            let thread = scope.spawn(move || match which {
+                0 => reckon_three_hops_turns(bin_dir, turns, Watchers::NONE),
+                1 => three_hops_turns(Transport::Uds, turns),
+                2 => three_hops_turns(Transport::Zenoh, turns),
+                _ => three_hops_turns(Transport::Event, turns),
+            });
+            pipelines.push((ask, answers, thread, Vec::with_capacity(samples)));
+        }
+        let mut failure = None;
+        // Every pipeline set up and warmed up, then the rounds.
+        for (_, answers, _, _) in &pipelines {
+            if answers.recv().is_err() {
+                failure = Some(anyhow::anyhow!("a pipeline failed to start"));
+            }
+        }
+        for round in 0..blocks {
+            if failure.is_some() {
+                break;
+            }
+            let loops = samples / blocks + usize::from(round < samples % blocks);
+            for (ask, answers, _, latencies) in &mut pipelines {
+                match ask.send(loops).ok().and_then(|_| answers.recv().ok()) {
+                    Some(block) => latencies.extend(block),
+                    None => failure = Some(anyhow::anyhow!("a pipeline stopped mid-run")),
+                }
+            }
+        }
+        let mut summaries = Vec::new();
+        for (ask, _, thread, latencies) in pipelines {
+            drop(ask);
+            let ended = thread
+                .join()
+                .map_err(|_| anyhow::anyhow!("a pipeline's thread panicked"))?;
+            // The pipeline's own error says more than "stopped".
+            ended?;
+            summaries.push(loop_summary(latencies, samples)?);
+        }
+        if let Some(error) = failure {
+            return Err(error);
+        }
+        summaries
+            .try_into()
+            .map_err(|_| anyhow::anyhow!("four pipelines"))
     })
 }
 
@@ -661,18 +786,17 @@ fn ratio(a: f64, b: f64) -> String {
     format!("{:.2}×", a / b)
 }
 
+/// Rounds of the interleaved comparison of [`loop_report`].
+const LOOP_BLOCKS: usize = 10;
+
 /// The Markdown section of the loop-latency comparison.
 pub fn loop_report(bin_dir: &Path, samples: usize) -> anyhow::Result<String> {
     eprintln!("  reckon: serial to serial through the driver, estimator and controller");
     let (serial_loop, services_cpu) = reckon_serial_loop(bin_dir, samples, Watchers::NONE)?;
-    eprintln!("  reckon: three hops without the serial ends");
-    let reckon = reckon_three_hops(bin_dir, samples, Watchers::NONE)?;
-    eprintln!("  Unix domain sockets");
-    let uds = three_hops(Transport::Uds, samples)?;
-    eprintln!("  Zenoh");
-    let zenoh = three_hops(Transport::Zenoh, samples)?;
-    eprintln!("  bare iceoryx2 events");
-    let floor = three_hops(Transport::Event, samples)?;
+    eprintln!(
+        "  reckon's three hops, Unix domain sockets, Zenoh and bare iceoryx2 events, interleaved in {LOOP_BLOCKS} rounds"
+    );
+    let [reckon, uds, zenoh, floor] = interleaved(bin_dir, samples, LOOP_BLOCKS)?;
     let header = "| pipeline (three hops: sensors → pose → wheel command) | n | median | p99 | p99.9 | max |\n|---|---|---|---|---|---|";
     let zenoh_row = zenoh.row("(b) Zenoh pub/sub, peer mode, TCP on loopback", "µs");
     let vs = |other: &Summary, name: &str| {
@@ -690,7 +814,9 @@ pub fn loop_report(bin_dir: &Path, samples: usize) -> anyhow::Result<String> {
 Per hop: reckon {:.1} µs median, the iceoryx2 event floor {:.1} µs (target: within 1.5×; \
 reckon's hop also carries the sample through shared memory and runs the estimator or the controller). \
 The driver, estimator and controller used {services_cpu:.2} % of one core together during the serial loop \
-(a frame every 15 ms).",
+(a frame every 15 ms). The four three-hop pipelines ran interleaved, all set up at once: {LOOP_BLOCKS} rounds \
+in which each ran a block of {} loops in turn (after {BLOCK_WARMUP} uncounted ones), so that the machine's \
+drift during the run falls on all of them alike; the serial loop ran before them.",
         serial_loop.row(
             "reckon, serial to serial: frame's last byte on the pty → Drive Direct back on the pty (real driver, estimator, controller)",
             "µs"
@@ -705,6 +831,7 @@ The driver, estimator and controller used {services_cpu:.2} % of one core togeth
         vs(&floor, "(c) iceoryx2 events"),
         reckon.median / 3.0,
         floor.median / 3.0,
+        samples / LOOP_BLOCKS,
     ))
 }
 
