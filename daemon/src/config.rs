@@ -77,7 +77,8 @@ pub struct ServiceConfig {
     /// The first heartbeat must come within this [ms].
     #[serde(default = "default_ready_timeout_ms")]
     pub ready_timeout_ms: u64,
-    /// No heartbeat for this long means hung: SIGKILL and restart [ms].
+    /// No heartbeat for this long means hung: SIGKILL and restart [ms]; at least
+    /// [`MIN_HEARTBEAT_TIMEOUT_MS`].
     #[serde(default = "default_heartbeat_timeout_ms")]
     pub heartbeat_timeout_ms: u64,
     /// After SIGTERM, SIGKILL when still alive after this long [ms].
