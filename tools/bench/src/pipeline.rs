@@ -662,12 +662,8 @@ pub fn relay(args: &RelayArgs) -> anyhow::Result<()> {
     }
 }
 
-/// The three hops over `transport`: this process sends hop 0 and receives hop 3 [µs].
-pub fn three_hops(transport: Transport, samples: usize) -> anyhow::Result<Summary> {
-    loop_summary(three_hops_turns(transport, Turns::All(samples))?, samples)
-}
-
-/// [`three_hops`]' loops as `turns` say.
+/// The three hops over `transport`, as `turns` say: this process sends hop 0 and receives
+/// hop 3 [µs].
 fn three_hops_turns(transport: Transport, turns: Turns) -> anyhow::Result<Vec<f64>> {
     let run_name = format!("brelay{}_{:?}_", std::process::id(), transport).to_lowercase();
     let run_dir = std::env::temp_dir().join(&run_name);
@@ -846,17 +842,14 @@ pub fn loaded_report(bin_dir: &Path, samples: usize) -> anyhow::Result<String> {
     ] {
         REALTIME.store(rt, std::sync::atomic::Ordering::Relaxed);
         let _hogs = if hog { Some(start_hogs()?) } else { None };
-        eprintln!("  {condition}: reckon three hops");
-        let reckon = reckon_three_hops(bin_dir, samples, Watchers::NONE)?;
-        let mut results = vec![("reckon, three hops (real estimator and controller)", reckon)];
-        for (name, transport) in [
-            ("(a) Unix domain datagram sockets", Transport::Uds),
-            ("(b) Zenoh, peer mode, TCP loopback", Transport::Zenoh),
-            ("(c) bare iceoryx2 events", Transport::Event),
-        ] {
-            eprintln!("  {condition}: {name}");
-            results.push((name, three_hops(transport, samples)?));
-        }
+        eprintln!("  {condition}: the four pipelines, interleaved in {LOOP_BLOCKS} rounds");
+        let [reckon, uds, zenoh, events] = interleaved(bin_dir, samples, LOOP_BLOCKS)?;
+        let results = [
+            ("reckon, three hops (real estimator and controller)", reckon),
+            ("(a) Unix domain datagram sockets", uds),
+            ("(b) Zenoh, peer mode, TCP loopback", zenoh),
+            ("(c) bare iceoryx2 events", events),
+        ];
         for (name, s) in results {
             rows.push(format!(
                 "| {name} | {condition} | {} | {:.1} µs | {:.1} µs | {:.1} µs | {:.1} µs | {} |",
@@ -871,8 +864,10 @@ pub fn loaded_report(bin_dir: &Path, samples: usize) -> anyhow::Result<String> {
 The hog is one busy process per core at normal priority. A missed period is a loop whose answer \
 came after the next sensor frame was due (15 ms), or never. At SCHED_FIFO the services run at the \
 shipped priorities (driver 40, estimator 39, controller 38; this process plays the driver's ends \
-at 40) and the comparison relays at the same priorities by hop.",
-        rows.join("\n")
+at 40) and the comparison relays at the same priorities by hop. In each condition the four \
+pipelines ran interleaved: {LOOP_BLOCKS} rounds of a block of {} loops each, in turn.",
+        rows.join("\n"),
+        samples / LOOP_BLOCKS
     ))
 }
 
