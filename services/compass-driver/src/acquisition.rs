@@ -119,6 +119,10 @@ impl Acquisition {
         self.read_failures = 0;
         self.last_data_ns = now_ns;
         self.next_poll_ns = now_ns + self.period_ns;
+        // A new connection, a new phase: nothing of the old schedule carries over.
+        self.step_ns = Self::first_step(self.period_ns);
+        self.found_at_once = 0;
+        self.retried = false;
     }
 
     /// The (re)configuration failed: tried again after a delay that doubles up to
@@ -208,6 +212,11 @@ mod tests {
         assert_eq!(acq.on_read_failed(0), Some(Dropped::ReadFailures));
         assert!(!acq.connected());
         assert_eq!(acq.wake_ns(), 100 * MS);
+        // A poll that found nothing before the drop does not count for the new connection.
+        assert_eq!(acq.on_not_ready(0), None);
+        acq.on_connected(2000 * MS);
+        acq.on_data(2000 * MS + period);
+        assert_eq!(acq.wake_ns(), 2000 * MS + 2 * period - period / 128);
     }
 
     /// A device at `device_hz` whose data becomes ready at `phase + k / device_hz`, polled

@@ -264,13 +264,6 @@ impl<I: I2c> Hmc5883l<I> {
         Ok(Some(self.reading(&data)))
     }
 
-    /// Reads the six data registers now.
-    pub fn read_data(&mut self) -> Result<Reading, DriverError<I::Error>> {
-        let mut data = [0u8; 6];
-        self.read_registers(register::DATA_X_MSB, &mut data)?;
-        Ok(self.reading(&data))
-    }
-
     /// The reading of the six data registers' bytes (X, Z, Y, big-endian).
     fn reading(&mut self, data: &[u8; 6]) -> Reading {
         let (x, y, z) = decode_data(data);

@@ -12,8 +12,6 @@
 //! })?;
 //! ```
 
-#[cfg(doc)]
-use crate::heartbeat::HEARTBEAT_PERIOD;
 use crate::{HeartbeatPublisher, Ipc};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetAttachmentId;
@@ -24,8 +22,8 @@ use std::time::Duration;
 /// fails (returns that error at once, without another beat: the daemon counts the exit).
 ///
 /// `on_wake` gets every attachment that woke the WaitSet, with the service's `state`; every
-/// [`HEARTBEAT_PERIOD`] (see [`crate::heartbeat`]) the service beats `health(state)` (a
-/// `heartbeat_state`).
+/// [`HEARTBEAT_PERIOD`](crate::heartbeat::HEARTBEAT_PERIOD) (see [`crate::heartbeat`]) the
+/// service beats `health(state)` (a `heartbeat_state`).
 pub fn run<S>(
     waitset: &WaitSet<Ipc>,
     heartbeat: &mut HeartbeatPublisher,
