@@ -114,7 +114,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
         options.multicast
     );
 
-    outbound.run(&node.waitset()?, &mut heartbeat)?;
+    outbound.run(&mut heartbeat)?;
     // Leave at once, so ground stations see it now rather than at a timeout.
     drop(token);
     let _ = session.close().wait();

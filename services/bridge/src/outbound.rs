@@ -9,9 +9,8 @@ use crate::keys;
 use crate::rate::{self, RateLimit};
 use crate::session;
 use crate::wire::Envelope;
-use anyhow::anyhow;
+use anyhow::{Context, anyhow};
 use iceoryx2::port::listener::Listener;
-use iceoryx2::prelude::WaitSet;
 use reckon_ipc_types::heartbeat_state;
 use reckon_ipc_types::registry::TopicVisitor;
 use reckon_ipc_types::{Sample, Topic};
@@ -229,28 +228,25 @@ impl Outbound {
 
     /// Forwards until SIGTERM/SIGINT: a topic sent sample by sample wakes the bridge through
     /// its listener; a downsampled one is read on its own timer.
-    pub fn run(
-        &mut self,
-        waitset: &WaitSet<Ipc>,
-        heartbeat: &mut HeartbeatPublisher,
-    ) -> anyhow::Result<()> {
+    pub fn run(&mut self, heartbeat: &mut HeartbeatPublisher) -> anyhow::Result<()> {
+        let mut waiter = reckon_kit::Waiter::new()?;
         let mut guards = Vec::new();
         let mut tickers = Vec::new();
         for (route, forwarder) in self.routes.iter().zip(&self.forwarders) {
             guards.push(match forwarder.listener() {
                 Some(listener) => Some(
-                    waitset
-                        .attach_notification(listener)
-                        .map_err(|e| anyhow!("attaching {}: {e:?}", route.topic.name))?,
+                    waiter
+                        .attach(listener)
+                        .with_context(|| format!("attaching {}", route.topic.name))?,
                 ),
                 None => None,
             });
             tickers.push(if rate::downsampled(route.topic, route.max_rate_hz) {
                 let period = Duration::from_secs_f64(1.0 / route.max_rate_hz);
                 Some(
-                    waitset
+                    waiter
                         .attach_interval(period)
-                        .map_err(|e| anyhow!("a timer for {}: {e:?}", route.topic.name))?,
+                        .with_context(|| format!("a timer for {}", route.topic.name))?,
                 )
             } else {
                 None
@@ -259,21 +255,15 @@ impl Outbound {
         heartbeat.beat_or_warn(heartbeat_state::RUNNING);
         let health = |_: &()| heartbeat_state::RUNNING;
         let (forwarders, senders) = (&self.forwarders, &mut self.senders);
-        reckon_kit::event_loop::run(waitset, heartbeat, &mut (), health, |_, id| {
+        reckon_kit::event_loop::run(&mut waiter, heartbeat, &mut (), health, |_, woken| {
             let now_ns = reckon_kit::monotonic_ns();
             for (index, (forwarder, sender)) in
                 forwarders.iter().zip(senders.iter_mut()).enumerate()
             {
-                if guards[index]
-                    .as_ref()
-                    .is_some_and(|guard| id.has_event_from(guard))
-                {
+                if guards[index].is_some_and(|source| woken.by(source)) {
                     forwarder.forward_each(sender, now_ns);
                 }
-                if tickers[index]
-                    .as_ref()
-                    .is_some_and(|ticker| id.has_event_from(ticker))
-                {
+                if tickers[index].is_some_and(|source| woken.by(source)) {
                     forwarder.forward_newest(sender, now_ns);
                 }
             }

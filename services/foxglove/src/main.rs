@@ -102,14 +102,12 @@ fn run(args: &Args) -> anyhow::Result<()> {
         trajectory_spacing_m: settings.config.trajectory_spacing_m,
         trajectory_max_points: settings.config.trajectory_max_points,
     });
-    let waitset = node.waitset()?;
-    let drain = waitset
-        .attach_interval(DRAIN_PERIOD)
-        .map_err(|e| anyhow!("{e:?}"))?;
+    let mut waiter = reckon_kit::Waiter::new()?;
+    let drain = waiter.attach_interval(DRAIN_PERIOD)?;
     heartbeat.beat_or_warn(heartbeat_state::RUNNING);
     let health = |_: &()| heartbeat_state::RUNNING;
-    reckon_kit::event_loop::run(&waitset, &mut heartbeat, &mut (), health, |_, id| {
-        if !id.has_event_from(&drain) {
+    reckon_kit::event_loop::run(&mut waiter, &mut heartbeat, &mut (), health, |_, woken| {
+        if !woken.by(drain) {
             return Ok(());
         }
         topics.drain_into(&mut views, &mut out)?;

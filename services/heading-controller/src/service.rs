@@ -45,13 +45,10 @@ pub fn run(prefix: &Prefix, gains: PidGains, stale_pose_ms: u64) -> anyhow::Resu
         "heading controller running"
     );
 
-    let waitset = node.waitset()?;
-    let pose_guard = waitset
-        .attach_deadline(poses.listener(), Duration::from_millis(stale_pose_ms))
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let setpoint_guard = waitset
-        .attach_notification(setpoints.listener())
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut waiter = reckon_kit::Waiter::new()?;
+    let pose_source =
+        waiter.attach_deadline(poses.listener(), Duration::from_millis(stale_pose_ms))?;
+    let setpoint_source = waiter.attach(setpoints.listener())?;
     // A standby waits here, its ports open, until it is promoted.
     reckon_kit::standby::hold(&mut heartbeat)?;
     let mut last_stop: Option<StopReason> = None;
@@ -76,57 +73,63 @@ pub fn run(prefix: &Prefix, gains: PidGains, stale_pose_ms: u64) -> anyhow::Resu
         }
     };
 
-    reckon_kit::event_loop::run(&waitset, &mut heartbeat, &mut stale, health, |stale, id| {
-        if id.has_event_from(&setpoint_guard) {
-            setpoints.drain(|setpoint| {
-                if let Err(refusal) = controller.on_setpoint(setpoint) {
-                    // Every 100th after the first: a flood must not flood the log.
-                    if controller.refused_setpoints % 100 == 1 {
-                        tracing::warn!(
-                            "refused a setpoint ({refusal}); stopping ({} refused so far)",
-                            controller.refused_setpoints
-                        );
-                    }
-                }
-            })?;
-        }
-        if id.has_event_from(&pose_guard) {
-            *stale = false;
-            let mut failure = None;
-            poses.drain(|pose| {
-                let now = reckon_kit::monotonic_ns();
-                let (left, right) = match controller.on_pose(pose, now) {
-                    Ok(speeds) => {
-                        last_stop = None;
-                        speeds
-                    }
-                    Err(reason) => {
-                        if last_stop != Some(reason) {
-                            tracing::info!("stopping: {reason:?}");
-                            last_stop = Some(reason);
+    reckon_kit::event_loop::run(
+        &mut waiter,
+        &mut heartbeat,
+        &mut stale,
+        health,
+        |stale, woken| {
+            if woken.by(setpoint_source) {
+                setpoints.drain(|setpoint| {
+                    if let Err(refusal) = controller.on_setpoint(setpoint) {
+                        // Every 100th after the first: a flood must not flood the log.
+                        if controller.refused_setpoints % 100 == 1 {
+                            tracing::warn!(
+                                "refused a setpoint ({refusal}); stopping ({} refused so far)",
+                                controller.refused_setpoints
+                            );
                         }
-                        (0, 0)
                     }
-                };
-                if let Err(error) = send(&mut wheels, left, right) {
-                    failure = Some(error);
-                }
-            })?;
-            failure.map_or(Ok(()), Err)?;
-        }
-        if id.has_missed_deadline(&pose_guard) {
-            let reason = controller.on_stale_pose();
-            if !*stale {
-                tracing::warn!(
-                    "no pose for {} ms: commanding a stop ({reason:?})",
-                    stale_pose_ms
-                );
-                *stale = true;
+                })?;
             }
-            send(&mut wheels, 0, 0)?;
-        }
-        Ok(())
-    })?;
+            if woken.by(pose_source) {
+                *stale = false;
+                let mut failure = None;
+                poses.drain(|pose| {
+                    let now = reckon_kit::monotonic_ns();
+                    let (left, right) = match controller.on_pose(pose, now) {
+                        Ok(speeds) => {
+                            last_stop = None;
+                            speeds
+                        }
+                        Err(reason) => {
+                            if last_stop != Some(reason) {
+                                tracing::info!("stopping: {reason:?}");
+                                last_stop = Some(reason);
+                            }
+                            (0, 0)
+                        }
+                    };
+                    if let Err(error) = send(&mut wheels, left, right) {
+                        failure = Some(error);
+                    }
+                })?;
+                failure.map_or(Ok(()), Err)?;
+            }
+            if woken.missed(pose_source) {
+                let reason = controller.on_stale_pose();
+                if !*stale {
+                    tracing::warn!(
+                        "no pose for {} ms: commanding a stop ({reason:?})",
+                        stale_pose_ms
+                    );
+                    *stale = true;
+                }
+                send(&mut wheels, 0, 0)?;
+            }
+            Ok(())
+        },
+    )?;
     // SIGTERM: the last word is a stop.
     send(&mut wheels, 0, 0)?;
     tracing::info!("stopped the robot; exiting");

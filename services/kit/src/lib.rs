@@ -9,10 +9,12 @@
 //! - [`clock`]: `CLOCK_MONOTONIC` nanoseconds, the only clock that stamps samples;
 //! - [`logging`]: `tracing` to stderr, filtered by `RUST_LOG`;
 //! - [`paths`]: the stack's private runtime, state and logs directories, checked before use;
-//! - [`signals`]: SIGTERM/SIGINT as a clean stop for loops that do not use a WaitSet;
-//! - [`standby`]: a warm standby's wait to be promoted.
+//! - [`signals`]: SIGTERM/SIGINT as a clean stop, for loops without a WaitSet (and the [`wait::Waiter`]);
+//! - [`standby`]: a warm standby's wait to be promoted;
+//! - [`wait`]: a service's listeners, deadlines and timers in one `ppoll`, allocating nothing.
 //!
-//! Services wait on a `WaitSet` (see [`node::waitset`]), never by polling.
+//! Services wait on a [`wait::Waiter`], never by polling; tools and the daemon may use
+//! iceoryx2's `WaitSet` (see [`node::waitset`]).
 
 pub mod alloc_count;
 pub mod build_info;
@@ -33,11 +35,13 @@ pub mod service;
 pub mod signals;
 pub mod standby;
 pub mod topic;
+pub mod wait;
 
 pub use clock::monotonic_ns;
 pub use heartbeat::HeartbeatPublisher;
 pub use node::{CommonArgs, IpcNode, Prefix, validate_robot_id};
 pub use topic::{TopicPublisher, TopicSubscriber};
+pub use wait::{Wait, Waiter, Woken};
 
 /// The iceoryx2 service flavour every reckon process uses: inter-process, single-threaded ports.
 pub type Ipc = iceoryx2::prelude::ipc::Service;

@@ -98,8 +98,9 @@ impl std::fmt::Debug for IpcNode {
 
 impl IpcNode {
     /// Creates a node named `name` under `prefix`. iceoryx2's own signal handling is left on:
-    /// WaitSets of this node report SIGTERM/SIGINT as a termination request, which the
-    /// service loop turns into a clean stop.
+    /// a WaitSet (the daemon's, the tools') reports SIGTERM/SIGINT as a termination request,
+    /// which its loop turns into a clean stop. The services' [`crate::wait::Waiter`] has its
+    /// own handlers.
     /// A member of the stack: makes the stack's private runtime dir when it is missing.
     pub fn new(prefix: &Prefix, name: &str) -> anyhow::Result<Self> {
         prefix.ensure_runtime_dir()?;

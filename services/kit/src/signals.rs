@@ -1,4 +1,5 @@
-//! SIGTERM/SIGINT as a clean stop, for loops that do not wait on a WaitSet.
+//! SIGTERM/SIGINT as a clean stop, for loops that do not wait on a WaitSet (the services'
+//! [`crate::wait::Waiter`] among them).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -1,7 +1,7 @@
 //! Typed publish+notify and subscribe+listen on a registry topic.
 //!
 //! Each topic is a publish-subscribe service plus an event service of the same name: the
-//! publisher sends, then notifies; the subscriber's listener wakes the WaitSet. Safe overflow
+//! publisher sends, then notifies; the subscriber's listener wakes its `Waiter`. Safe overflow
 //! is on everywhere: a slow or dead subscriber never blocks a publisher.
 
 use crate::open_error::{Classify, OpenFailure, TopicOpenError};
@@ -475,7 +475,7 @@ impl<T: Sample> TopicReader<T> {
     }
 }
 
-/// Receives samples of one topic; its listener wakes a WaitSet.
+/// Receives samples of one topic; its listener wakes a `Waiter` (or a WaitSet).
 pub struct TopicSubscriber<T: Sample> {
     reader: TopicReader<T>,
     listener: Listener<Ipc>,
@@ -527,7 +527,7 @@ impl<T: Sample> TopicSubscriber<T> {
         })
     }
 
-    /// The listener, to attach to a WaitSet.
+    /// The listener, to attach to a `Waiter` (or a WaitSet).
     pub fn listener(&self) -> &Listener<Ipc> {
         &self.listener
     }

@@ -125,10 +125,8 @@ pub fn run(prefix: &Prefix, mut recorder: Recorder) -> anyhow::Result<()> {
     // The logger is not on the control path: it wakes every 50 ms and drains every queue in
     // one batch (each holds 5 s), instead of once per sample on ~10 topics. Its readers have
     // no listeners, so the publishers do not notify it per sample either.
-    let waitset = node.waitset()?;
-    let batch = waitset
-        .attach_interval(BATCH_PERIOD)
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut waiter = reckon_kit::Waiter::new()?;
+    let batch = waiter.attach_interval(BATCH_PERIOD)?;
     // History first: what publishers still hold from before this start.
     for subscriber in &subscribers {
         subscriber.drain_into(&mut recorder)?;
@@ -141,12 +139,12 @@ pub fn run(prefix: &Prefix, mut recorder: Recorder) -> anyhow::Result<()> {
         }
     };
     let ran = reckon_kit::event_loop::run(
-        &waitset,
+        &mut waiter,
         &mut heartbeat,
         &mut recorder,
         health,
-        |recorder, id| {
-            if id.has_event_from(&batch) {
+        |recorder, woken| {
+            if woken.by(batch) {
                 for subscriber in &subscribers {
                     subscriber.drain_into(recorder)?;
                 }

@@ -97,10 +97,8 @@ pub fn run(
     let mut fused = TopicPublisher::<Pose>::new(&node, registry::FUSED_POSE)?;
     let mut heartbeat = HeartbeatPublisher::new(&node, "odometry")?;
 
-    let waitset = node.waitset()?;
-    let sensors_guard = waitset
-        .attach_notification(sensors.listener())
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut waiter = reckon_kit::Waiter::new()?;
+    let sensor_frames = waiter.attach(sensors.listener())?;
     // A standby waits here, its ports open, until the active estimator is gone: the
     // checkpoint is that one's until then. (A standby never starts at the origin.)
     reckon_kit::standby::hold(&mut heartbeat)?;
@@ -128,12 +126,12 @@ pub fn run(
         }
     };
     reckon_kit::event_loop::run(
-        &waitset,
+        &mut waiter,
         &mut heartbeat,
         &mut last_input_ns,
         health,
-        |last_input_ns, id| {
-            if !id.has_event_from(&sensors_guard) {
+        |last_input_ns, woken| {
+            if !woken.by(sensor_frames) {
                 return Ok(());
             }
             compass.drain(|sample| {

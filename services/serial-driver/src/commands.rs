@@ -1,4 +1,4 @@
-//! The command thread (I/O): waits on a WaitSet for wheel commands, the daemon's safe-stop
+//! The command thread (I/O): waits on a [`Waiter`] for wheel commands, the daemon's safe-stop
 //! latch and the dead-man deadline, writes Drive Direct as the [`Commander`] decides, and
 //! beats the heartbeat on those wake-ups (on its own only when none came).
 
@@ -6,11 +6,10 @@ use crate::core::{Commander, LatchChange, Notice};
 use crate::frames::LatchStamp;
 use crate::oi;
 use crate::port::Shared;
-use iceoryx2::prelude::*;
 use reckon_config::serial::SerialConfig;
 use reckon_ipc_types::{SafeStop, WheelSpeedCommand, heartbeat_state, link_state, registry};
 use reckon_kit::topic::SubscriberOptions;
-use reckon_kit::{HeartbeatPublisher, IpcNode, TopicSubscriber};
+use reckon_kit::{HeartbeatPublisher, IpcNode, TopicSubscriber, Wait, Waiter};
 use std::time::Duration;
 
 /// Runs until SIGTERM/SIGINT; returns the heartbeat for the final STOPPING beat.
@@ -30,22 +29,15 @@ pub fn run(
     let mut heartbeat = HeartbeatPublisher::new(node, "serial-driver")?;
     let mut commander = Commander::new(reckon_ipc_types::time::ms_to_ns(config.dead_man_ms));
 
-    let waitset = node.waitset()?;
-    let command_guard = waitset
-        .attach_deadline(
-            commands.listener(),
-            Duration::from_millis(config.dead_man_ms),
-        )
-        .map_err(|e| anyhow::anyhow!("attach commands: {e}"))?;
-    let latch_guard = waitset
-        .attach_notification(latch.listener())
-        .map_err(|e| anyhow::anyhow!("attach latch: {e}"))?;
+    // The dead-man is the commander's (`wait_ns`): a plain notification here.
+    let mut waiter = Waiter::new()?;
+    let command_source = waiter.attach(commands.listener())?;
+    let latch_source = waiter.attach(latch.listener())?;
     // Every port of both threads is open; a standby waits here until promoted, then the
     // reader opens the serial port.
     shared.start.wait();
     reckon_kit::standby::hold(&mut heartbeat)?;
     shared.start.wait();
-    let mut failure: Option<anyhow::Error> = None;
     let drain_latch = |commander: &mut Commander| {
         latch.drain(
             |sample| match commander.on_latch(sample.latched == 1, sample.cleared_at_ns) {
@@ -64,29 +56,20 @@ pub fn run(
         // followed (its validity or the dead-man), at the latest when a beat is due.
         let now = reckon_kit::monotonic_ns();
         let timeout = Duration::from_nanos(commander.wait_ns(now, heartbeat.wait_ns(now)));
-        let result = waitset.wait_and_process_once_with_timeout(
-            |id| {
+        let stop = match waiter.wait(timeout)? {
+            Wait::Woken(woken) => {
                 let now = reckon_kit::monotonic_ns();
                 // The latch first: a command that arrives with it is already ignored.
-                if id.has_event_from(&latch_guard)
-                    && let Err(error) = drain_latch(&mut commander)
-                {
-                    failure = Some(error);
-                    return CallbackProgression::Stop;
+                if woken.by(latch_source) {
+                    drain_latch(&mut commander)?;
                 }
-                if id.has_event_from(&command_guard)
-                    && let Err(error) = commands.drain(|command| commander.on_command(command, now))
-                {
-                    failure = Some(error);
-                    return CallbackProgression::Stop;
+                if woken.by(command_source) {
+                    commands.drain(|command| commander.on_command(command, now))?;
                 }
-                CallbackProgression::Continue
-            },
-            timeout,
-        );
-        if let Some(error) = failure.take() {
-            return Err(error);
-        }
+                false
+            }
+            Wait::Stop => true,
+        };
         if heartbeat.due(reckon_kit::monotonic_ns()) {
             // With each beat the latch is read again too, notified or not.
             drain_latch(&mut commander)?;
@@ -123,7 +106,8 @@ pub fn run(
         {
             commander.sent((left, right));
         }
-        if !reckon_kit::node::keep_running(result)? {
+        if stop {
+            tracing::info!("termination requested, stopping");
             return Ok(heartbeat);
         }
     }

@@ -575,10 +575,9 @@ fn reckon_three_hops_turns(
         },
     )?;
     std::thread::sleep(Duration::from_millis(800));
-    let waitset = reckon_kit::node::waitset()?;
-    let guard = waitset
-        .attach_deadline(wheels.listener(), Duration::from_millis(50))
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    // The driver's command thread waits this way too.
+    let mut waiter = reckon_kit::Waiter::new()?;
+    let commands = waiter.attach_deadline(wheels.listener(), Duration::from_millis(50))?;
     let mut next_setpoint = Instant::now();
     let mut sample = Create2Sensors {
         link_state: link_state::UP,
@@ -602,25 +601,24 @@ fn reckon_three_hops_turns(
         let mut latency = None;
         let mut timed_out = false;
         while latency.is_none() && !timed_out {
-            waitset
-                .wait_and_process_once(|id| {
-                    if id.has_missed_deadline(&guard) {
-                        timed_out = true;
-                    }
-                    let received = monotonic_ns();
-                    let mut got = false;
-                    let _ = wheels.drain(|_| got = true);
-                    if got {
-                        latency = Some((received - sent) as f64 / 1e3);
-                    }
-                    CallbackProgression::Continue
-                })
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            let woken = match waiter.wait(Duration::from_secs(1))? {
+                reckon_kit::Wait::Woken(woken) => woken,
+                reckon_kit::Wait::Stop => anyhow::bail!("interrupted"),
+            };
+            timed_out = woken.missed(commands);
+            if woken.by(commands) {
+                let received = monotonic_ns();
+                let mut got = false;
+                let _ = wheels.drain(|_| got = true);
+                if got {
+                    latency = Some((received - sent) as f64 / 1e3);
+                }
+            }
         }
         std::thread::sleep(PERIOD);
         Ok(latency)
     });
-    drop(guard);
+    drop(waiter);
     drop((sensors, setpoints, wheels));
     drop(node);
     drop(run);
