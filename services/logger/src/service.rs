@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 /// How often the logger drains its queues.
-const BATCH_PERIOD: std::time::Duration = std::time::Duration::from_millis(50);
+const BATCH_PERIOD: std::time::Duration = std::time::Duration::from_millis(100);
 
 /// A subscriber of any topic, as the logger sees it.
 trait Recordable {
@@ -122,8 +122,9 @@ pub fn run(prefix: &Prefix, mut recorder: Recorder) -> anyhow::Result<()> {
         subscribers.push(reckon_ipc_types::registry::visit(topic, Subscribe(&node))?);
     }
     let mut heartbeat = HeartbeatPublisher::new(&node, "logger")?;
-    // The logger is not on the control path: it wakes every 50 ms and drains every queue in
-    // one batch (each holds 5 s), instead of once per sample on ~10 topics. Its readers have
+    // The logger is not on the control path: it wakes every 100 ms (its heartbeat rides on
+    // that) and drains every queue in one batch (the 66.7 Hz topics' hold 6 s), instead of once
+    // per sample on ~10 topics. Its readers have
     // no listeners, so the publishers do not notify it per sample either.
     let mut waiter = reckon_kit::Waiter::new()?;
     let batch = waiter.attach_interval(BATCH_PERIOD)?;
