@@ -574,6 +574,11 @@ fn reckon_three_hops_turns(
             history: 0,
         },
     )?;
+    // The compass driver's topic, as the stack has it (its publisher makes the event service
+    // that a watcher woken per sample listens on); nothing is sent on it, the estimator runs
+    // on the encoders.
+    let _compass =
+        TopicPublisher::<reckon_ipc_types::Compass>::new(&node, registry::COMPASS_HEADING)?;
     std::thread::sleep(Duration::from_millis(800));
     // The driver's command thread waits this way too.
     let mut waiter = reckon_kit::Waiter::new()?;
