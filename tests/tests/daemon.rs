@@ -271,6 +271,17 @@ fn a_warm_standby_takes_over_a_killed_service_resumes_its_state_and_is_replaced(
     );
     assert_eq!(row.unwrap()["restarts"], 1);
 
+    // A held standby goes on SIGTERM (its default action: no handler is installed before the
+    // promotion), at once, not at the daemon's SIGKILL.
+    for service in ["serial-driver", "odometry", "heading-controller"] {
+        let (_, standby) = pids(&wait_standby(&harness, service));
+        harness.signal(standby, nix::sys::signal::Signal::SIGTERM);
+        assert!(
+            wait_until(Duration::from_secs(3), || !pid_alive(standby)),
+            "{service}: the standby {standby} outlived a SIGTERM by 3 s"
+        );
+    }
+
     // Stopping the service stops its standby too.
     let (_, standby) = pids(&wait_standby(&harness, "heading-controller"));
     let (ok, out, err) = harness.reckon(&["stop", "heading-controller"]);

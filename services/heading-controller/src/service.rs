@@ -45,12 +45,14 @@ pub fn run(prefix: &Prefix, gains: PidGains, stale_pose_ms: u64) -> anyhow::Resu
         "heading controller running"
     );
 
+    // A standby waits here, its ports open, until it is promoted.
+    reckon_kit::standby::hold(&mut heartbeat)?;
+    // After the hold: the waiter's SIGTERM handler would keep a standby from being retired.
+    // The pose's deadline counts from here, the promotion.
     let mut waiter = reckon_kit::Waiter::new()?;
     let pose_source =
         waiter.attach_deadline(poses.listener(), Duration::from_millis(stale_pose_ms))?;
     let setpoint_source = waiter.attach(setpoints.listener())?;
-    // A standby waits here, its ports open, until it is promoted.
-    reckon_kit::standby::hold(&mut heartbeat)?;
     let mut last_stop: Option<StopReason> = None;
     // No pose within --stale-pose-ms: stopped, and DEGRADED.
     let mut stale = false;

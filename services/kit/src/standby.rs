@@ -43,6 +43,10 @@ pub fn promote_set() -> SigSet {
 
 /// In a standby: beats `STANDBY` and waits until promoted, then beats `STARTING` and returns
 /// how long it waited [ns]. Otherwise returns 0 at once.
+///
+/// SIGTERM ends a held standby by its default action, so call this before anything installs
+/// a handler for it (a [`crate::wait::Waiter`], a [`crate::signals::StopFlag`]): with one, the
+/// standby would go on holding until the daemon's SIGKILL.
 pub fn hold(heartbeat: &mut HeartbeatPublisher) -> anyhow::Result<u64> {
     if !heartbeat.is_standby() {
         return Ok(0);

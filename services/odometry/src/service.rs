@@ -97,11 +97,12 @@ pub fn run(
     let mut fused = TopicPublisher::<Pose>::new(&node, registry::FUSED_POSE)?;
     let mut heartbeat = HeartbeatPublisher::new(&node, "odometry")?;
 
-    let mut waiter = reckon_kit::Waiter::new()?;
-    let sensor_frames = waiter.attach(sensors.listener())?;
     // A standby waits here, its ports open, until the active estimator is gone: the
     // checkpoint is that one's until then. (A standby never starts at the origin.)
     reckon_kit::standby::hold(&mut heartbeat)?;
+    // After the hold: the waiter's SIGTERM handler would keep a standby from being retired.
+    let mut waiter = reckon_kit::Waiter::new()?;
+    let sensor_frames = waiter.attach(sensors.listener())?;
     let first_start = !reckon_kit::standby::is_standby()
         && std::env::var("RECKON_RESTART").is_ok_and(|n| n == "0");
     let fresh = match start {

@@ -29,15 +29,16 @@ pub fn run(
     let mut heartbeat = HeartbeatPublisher::new(node, "serial-driver")?;
     let mut commander = Commander::new(reckon_ipc_types::time::ms_to_ns(config.dead_man_ms));
 
-    // The dead-man is the commander's (`wait_ns`): a plain notification here.
-    let mut waiter = Waiter::new()?;
-    let command_source = waiter.attach(commands.listener())?;
-    let latch_source = waiter.attach(latch.listener())?;
     // Every port of both threads is open; a standby waits here until promoted, then the
     // reader opens the serial port.
     shared.start.wait();
     reckon_kit::standby::hold(&mut heartbeat)?;
     shared.start.wait();
+    // After the hold: the waiter's SIGTERM handler would keep a standby from being retired.
+    // The dead-man is the commander's (`wait_ns`): a plain notification here.
+    let mut waiter = Waiter::new()?;
+    let command_source = waiter.attach(commands.listener())?;
+    let latch_source = waiter.attach(latch.listener())?;
     let drain_latch = |commander: &mut Commander| {
         latch.drain(
             |sample| match commander.on_latch(sample.latched == 1, sample.cleared_at_ns) {
