@@ -183,11 +183,6 @@ impl<'a> Waiter<'a> {
         self.push(-1, Kind::Interval { period_ns, due_ns })
     }
 
-    /// The stop flag this waiter watches.
-    pub fn stop_flag(&self) -> &StopFlag {
-        &self.stop
-    }
-
     /// Waits at most `timeout` (less when a deadline or a tick comes first) for any source.
     /// One `ppoll`; allocates nothing.
     pub fn wait(&mut self, timeout: Duration) -> anyhow::Result<Wait> {
