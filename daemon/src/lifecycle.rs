@@ -24,13 +24,16 @@
 //!   for the cleanup (its ports are open); the first restart after a stable run does so at
 //!   once, later ones in a row after their backoff. A standby is retired (SIGTERM) when its
 //!   service stops, is restarted by an operator, fails or the daemon shuts down; one that
-//!   exits or goes silent on its own is replaced after [`STANDBY_RETRY_NS`], doubling.
+//!   exits or goes silent on its own is replaced after [`STANDBY_RETRY_NS`], doubling. A
+//!   standby beats every [`reckon_kit::standby::STANDBY_BEAT_PERIOD`] and is silent when it
+//!   has not beaten for [`standby_silence_ms`] (at least three of its beats).
 
 use crate::config::{Escalation, ServiceConfig};
 use crate::control::ControlCommand;
 use crate::policy::{Decision, ExitKind, RestartTracker};
 use nix::sys::signal::Signal;
 use reckon_ipc_types::{FixedText, ServiceStatusRow, event_kind, log_level, service_state};
+use reckon_kit::standby::standby_silence_ms;
 
 /// Nanoseconds in `ms` milliseconds (saturating).
 pub use reckon_ipc_types::time::ms_to_ns as ms;
@@ -573,7 +576,7 @@ impl Lifecycle {
                 forgiven += 1;
             }
             if let Some(standby) = service.standby.as_mut() {
-                let timeout = ms(service.config.heartbeat_timeout_ms);
+                let timeout = ms(standby_silence_ms(service.config.heartbeat_timeout_ms));
                 standby.process.alive_until_ns = standby.process.alive_until_ns.max(now + timeout);
             }
         }
@@ -998,7 +1001,7 @@ impl Lifecycle {
                 .is_some_and(|sb| sb.process.pid == pid && sb.process.generation == generation)
         }) {
             let service = &mut self.services[index];
-            let timeout_ns = ms(service.config.heartbeat_timeout_ms);
+            let timeout_ns = ms(standby_silence_ms(service.config.heartbeat_timeout_ms));
             let Some(sb) = service.standby.as_mut().filter(|sb| !sb.retiring) else {
                 return;
             };
@@ -2197,6 +2200,34 @@ mod tests {
             signal: Some(9),
         });
         assert!(events(&actions, event_kind::INFO).is_empty(), "{actions:?}");
+    }
+
+    #[test]
+    fn a_standby_beats_at_its_own_slower_period_and_is_killed_after_three_missed_beats() {
+        let (mut rig, standby) = with_ready_standby();
+        let killed = |actions: &[Action]| {
+            signals(actions).contains(&(Target::Group(standby), Signal::SIGKILL))
+        };
+        let beat_ms = reckon_kit::standby::STANDBY_BEAT_PERIOD.as_millis() as u64;
+        let silence_ms = standby_silence_ms(1000);
+        assert!(silence_ms >= 3 * beat_ms && silence_ms >= 1000);
+        // Beating at its own period for 5 s, the active one at 10 Hz: the standby stays.
+        for _ in 0..5000 / beat_ms {
+            assert!(!killed(&rig.advance_beating(beat_ms, &["a"])));
+            rig.beat_standby("a", true);
+        }
+        // Silent: it is still there just before its silence allowance runs out (longer than
+        // the service's heartbeat timeout of 1 s), and killed just after.
+        assert!(!killed(&rig.advance_beating(silence_ms - 100, &["a"])));
+        let actions = rig.advance_beating(200, &["a"]);
+        assert!(killed(&actions), "{actions:?}");
+        assert_eq!(
+            events(&actions, event_kind::INFO),
+            [format!(
+                "the standby (pid {standby}) went silent: killed; another standby in 1 s"
+            )]
+        );
+        assert!(matches!(rig.phase("a"), Phase::Running(_)));
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! and opens every port (its heartbeat publisher sends nothing yet), then calls [`hold`]
 //! before it touches the hardware or any state the active process still owns (the serial
 //! port, the checkpoint). There it beats `heartbeat_state::STANDBY` at once and every
-//! [`HEARTBEAT_PERIOD`] and waits for [`PROMOTE_SIGNAL`] from its parent (the daemon): the
+//! [`STANDBY_BEAT_PERIOD`] and waits for [`PROMOTE_SIGNAL`] from its parent (the daemon): the
 //! signal from any other process is ignored and logged, so that nothing but the daemon can make
 //! a second active driver or estimator;
 //! on it, it beats `STARTING` at once and goes on as a started process would. The daemon
@@ -15,16 +15,27 @@
 //! Outside a standby (`RECKON_STANDBY` unset) [`hold`] returns at once.
 
 use crate::HeartbeatPublisher;
-use crate::heartbeat::HEARTBEAT_PERIOD;
 use anyhow::Context;
 use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
 use nix::sys::signal::{SigSet, Signal};
 use nix::sys::signalfd::{SfdFlags, SignalFd};
 use reckon_ipc_types::heartbeat_state;
 use std::os::fd::AsFd;
+use std::time::Duration;
 
 /// The environment variable that makes a process a standby (`1`).
 pub const STANDBY_ENV: &str = "RECKON_STANDBY";
+
+/// How often a held standby beats: less often than an active process
+/// ([`crate::heartbeat::HEARTBEAT_PERIOD`]), since it only has to show it is alive, and each
+/// beat is a wake-up of an otherwise idle process.
+pub const STANDBY_BEAT_PERIOD: Duration = Duration::from_millis(500);
+
+/// How long the daemon lets a standby be silent before it counts as hung [ms]: the service's
+/// `heartbeat_timeout_ms`, but never less than three standby beats.
+pub fn standby_silence_ms(heartbeat_timeout_ms: u64) -> u64 {
+    heartbeat_timeout_ms.max(3 * STANDBY_BEAT_PERIOD.as_millis() as u64)
+}
 
 /// The signal that promotes a standby.
 pub const PROMOTE_SIGNAL: Signal = Signal::SIGUSR1;
@@ -62,7 +73,7 @@ pub fn hold(heartbeat: &mut HeartbeatPublisher) -> anyhow::Result<u64> {
     // The daemon takes this first beat as "ready to take over".
     heartbeat.beat(heartbeat_state::STANDBY)?;
     tracing::info!("warm standby: ports open, waiting to be promoted");
-    let period_ms = u16::try_from(HEARTBEAT_PERIOD.as_millis()).unwrap_or(u16::MAX);
+    let period_ms = u16::try_from(STANDBY_BEAT_PERIOD.as_millis()).unwrap_or(u16::MAX);
     let daemon = nix::unistd::getppid().as_raw();
     loop {
         let mut fds = [PollFd::new(promotions.as_fd(), PollFlags::POLLIN)];
