@@ -118,10 +118,13 @@ enum Command {
     /// (internal) Spins one core until killed (the CPU hog of `loop --load cpu`).
     #[command(hide = true)]
     Hog,
-    /// Every benchmark; writes the Markdown report.
+    /// Every benchmark but the soak; writes one Markdown report of this run (about 20 minutes).
+    ///
+    /// BENCHMARKS.md is the curated record (before/after tables, the soak, figures with their
+    /// dates): copy from this report into it rather than write over it.
     All {
         /// Where to write the report.
-        #[arg(long, default_value = "BENCHMARKS.md")]
+        #[arg(long, default_value = "target/benchmarks.md")]
         write: PathBuf,
     },
 }
@@ -234,28 +237,35 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Hog => pipeline::hog(),
         Command::All { write } => {
-            eprintln!("[0/3] estimator accuracy and step time");
+            let mut done = 0;
+            let mut step = |what: &str| {
+                done += 1;
+                eprintln!("[{done}/10] {what}");
+            };
+            step("estimator accuracy, step time, heading controller, calibration");
             let (accuracy_table, accuracy_met) = accuracy::report();
             let (step_ns, compass_ns) = accuracy::step_time_ns();
             let controller = control::report();
             let (calibration, calibration_met) = calibration::report();
-            eprintln!("[1/3] decoder throughput");
+            step("decoder throughput");
             let decoder = serial::decoder_throughput();
-            eprintln!("[2/3] serial driver latency");
+            step("serial driver latency");
             let latency = serial::driver_latency(&bin_dir(), 2000)?;
-            eprintln!("[3/3] restart latency (100 kills) and idle CPU");
+            step("restart latency (100 kills) and idle CPU");
             let restart = daemon::restart_latency(&bin_dir(), 100, 10.0)?;
-            eprintln!("[4/6] logger throughput and CPU at the stack's rate (20 s)");
+            step("logger throughput and CPU at the stack's rate (20 s)");
             let logger = logging::report(&bin_dir())?;
-            eprintln!("[5/6] control-loop latency: reckon, Unix sockets, Zenoh, iceoryx2 events");
+            step("control-loop latency: reckon, Unix sockets, Zenoh, iceoryx2 events");
             let pipeline = pipeline::loop_report(&bin_dir(), 2000)?;
-            eprintln!(
-                "[6/6] the whole stack's CPU and memory, growth with watchers, logger at 10×"
+            step(
+                "the control loop idle and with a CPU hog on every core, at normal and FIFO priority",
             );
+            let loaded = pipeline::loaded_report(&bin_dir(), 2000)?;
+            step("the whole stack's CPU and memory, growth with watchers, logger at 10×");
             let cost = cost::report(&bin_dir(), 30.0, 2000)?;
-            eprintln!("[7/7] the Zenoh bridge: latency to a ground station, CPU of bridging");
+            step("the Zenoh bridge: latency to a ground station, CPU of bridging");
             let bridge = bridge::report(&bin_dir(), 30.0)?;
-            eprintln!("[8/8] the Foxglove live view with 0, 1 and 4 viewers");
+            step("the Foxglove live view with 0, 1 and 4 viewers");
             let foxglove = foxglove::report(&bin_dir(), 20.0)?;
             let stamp = format!(
                 "{} UTC",
@@ -295,6 +305,7 @@ serial driver, estimator and controller processes; the benchmark plays the robot
 The comparison pipelines carry the same three hops between three processes (the benchmark as source and sink, \
 two relays), each hop a message of the size of reckon's sample on it ({} / {} / {} bytes), a message every 15 ms; \
 the first 100 of each are warm-up and not counted.\n\n{pipeline}\n\n\
+## Control loop under load\n\n`reckon-bench loop --load cpu --loaded-only`.\n\n{loaded}\n\n\
 ## The whole stack's cost\n\n`reckon-bench cost`.\n\n{cost}\n\n\
 ## Zenoh bridge\n\n`reckon-bench bridge`.\n\n{bridge}\n\n\
 ## Foxglove live view\n\n`reckon-bench foxglove`.\n\n{foxglove}\n",
@@ -322,7 +333,12 @@ its latencies are pessimistic.\n\n{soak}"
             let report = format!(
                 "{report}\n## Release size\n\n`tools/dist/dist.sh --report docs/release-size.md` (not re-run by `all`).\n\n{release}"
             );
-            std::fs::write(&write, report)?;
+            if let Some(parent) = write.parent().filter(|p| !p.as_os_str().is_empty()) {
+                std::fs::create_dir_all(parent)
+                    .map_err(|e| anyhow::anyhow!("creating {}: {e}", parent.display()))?;
+            }
+            std::fs::write(&write, report)
+                .map_err(|e| anyhow::anyhow!("writing {}: {e}", write.display()))?;
             eprintln!("wrote {}", write.display());
         }
     }
