@@ -4,6 +4,7 @@ use anyhow::Context;
 use reckon_ipc_types::link_state;
 use serialport::{ClearBuffer, SerialPort, TTYPort};
 use std::io::Write;
+use std::os::fd::{AsRawFd, BorrowedFd};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU32, Ordering};
 use std::sync::{Barrier, Mutex};
@@ -146,4 +147,79 @@ pub fn open(path: &Path) -> anyhow::Result<TTYPort> {
     // serialport flushes on open only on macOS: stale bytes would otherwise look like frames.
     port.clear(ClearBuffer::Input).context("flushing input")?;
     Ok(port)
+}
+
+/// What [`PortWait::wait`] saw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PortEvent {
+    /// Bytes to read.
+    Input,
+    /// The line hung up or failed (the simulator closed its end, the USB adapter was pulled).
+    Gone,
+    /// Nothing within the timeout.
+    Timeout,
+}
+
+/// The reader's wait for the robot's bytes: edge-triggered epoll on the port.
+///
+/// A tty's `poll` (and a `read` that finds the queue empty) first waits for the kernel worker
+/// that moves received bytes into the queue to finish. The reader, at realtime priority, wakes
+/// while that worker is still finishing the frame it delivered, and preempts it when they share
+/// a core; polling again at once, it slept on the worker and was woken a second time: two
+/// wake-ups per frame. An edge-triggered epoll does not poll the tty again before it sleeps, and
+/// the reader reads only when told that bytes are there: one wake-up per frame.
+pub struct PortWait {
+    epoll: nix::sys::epoll::Epoll,
+}
+
+impl PortWait {
+    /// Registers `port`'s input (edge-triggered) with a new epoll instance.
+    pub fn new(port: &TTYPort) -> nix::Result<Self> {
+        use nix::sys::epoll::{Epoll, EpollCreateFlags, EpollEvent, EpollFlags};
+        let epoll = Epoll::new(EpollCreateFlags::EPOLL_CLOEXEC)?;
+        epoll.add(
+            borrow(port),
+            EpollEvent::new(EpollFlags::EPOLLIN | EpollFlags::EPOLLET, 0),
+        )?;
+        Ok(Self { epoll })
+    }
+
+    /// Waits up to `timeout_ms` for bytes; a signal ends it early as a timeout.
+    pub fn wait(&self, timeout_ms: u16) -> nix::Result<PortEvent> {
+        use nix::sys::epoll::{EpollEvent, EpollFlags};
+        let mut events = [EpollEvent::empty()];
+        match self.epoll.wait(&mut events, timeout_ms) {
+            Ok(0) | Err(nix::errno::Errno::EINTR) => Ok(PortEvent::Timeout),
+            Ok(_) if events[0].events().contains(EpollFlags::EPOLLIN) => Ok(PortEvent::Input),
+            Ok(_) => Ok(PortEvent::Gone),
+            Err(errno) => Err(errno),
+        }
+    }
+}
+
+/// Reads what is in `port`'s input queue into `buffer` (at least one byte when
+/// [`PortWait::wait`] said [`PortEvent::Input`]; the port is blocking and its VMIN is 1, so
+/// call it only then). A hung-up line reads 0 or fails.
+pub fn read_ready(port: &TTYPort, buffer: &mut [u8]) -> std::io::Result<usize> {
+    nix::unistd::read(borrow(port), buffer).map_err(std::io::Error::from)
+}
+
+/// True when more bytes wait in `port`'s input queue (after a read that filled its buffer).
+pub fn more_ready(port: &TTYPort) -> bool {
+    use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
+    let mut fds = [PollFd::new(borrow(port), PollFlags::POLLIN)];
+    poll(&mut fds, PollTimeout::ZERO).is_ok_and(|ready| {
+        ready == 1
+            && fds[0]
+                .revents()
+                .is_some_and(|e| e.contains(PollFlags::POLLIN))
+    })
+}
+
+fn borrow(port: &TTYPort) -> BorrowedFd<'_> {
+    #[allow(unsafe_code)]
+    // SAFETY: the descriptor is the port's own, open for as long as `port` is borrowed.
+    unsafe {
+        BorrowedFd::borrow_raw(port.as_raw_fd())
+    }
 }

@@ -9,8 +9,11 @@ use crate::port::{self, Shared};
 use reckon_config::serial::{DriveMode, InputFormat, SerialConfig};
 use reckon_ipc_types::{Compass, Create2Sensors, link_state, registry};
 use reckon_kit::{IpcNode, Prefix, TopicPublisher};
-use std::io::{Read, Write};
+use std::io::Write;
 use std::time::Duration;
+
+/// The longest wait for the robot's bytes before the link and the stop flag are checked [ms].
+const READ_WAIT_MS: u16 = 100;
 
 /// Runs until [`Shared::stop`]; an error is an IPC failure (the port's own are retried).
 pub fn run(prefix: &Prefix, config: &SerialConfig, shared: &Shared) -> anyhow::Result<()> {
@@ -70,10 +73,29 @@ pub fn run(prefix: &Prefix, config: &SerialConfig, shared: &Shared) -> anyhow::R
             reckon_kit::monotonic_ns(),
         );
 
+        let wait = match port::PortWait::new(&port) {
+            Ok(wait) => wait,
+            Err(error) => {
+                tracing::error!("cannot wait on the serial port: {error}; reopening");
+                shared.set_writer(None);
+                std::thread::sleep(Duration::from_millis(backoff_ms));
+                continue;
+            }
+        };
+
         while !shared.stopping() {
-            match port.read(&mut buffer) {
-                Ok(0) => {}
-                Ok(count) => {
+            let lost = match wait.wait(READ_WAIT_MS) {
+                Ok(port::PortEvent::Timeout) => None,
+                Ok(port::PortEvent::Gone) => Some("the line hung up".to_string()),
+                Ok(port::PortEvent::Input) => loop {
+                    let count = match port::read_ready(&port, &mut buffer) {
+                        Ok(0) => break Some("the line hung up".to_string()),
+                        Ok(count) => count,
+                        Err(error) if error.kind() == std::io::ErrorKind::Interrupted => {
+                            break None;
+                        }
+                        Err(error) => break Some(error.to_string()),
+                    };
                     let acquired_ns = reckon_kit::monotonic_ns();
                     let batch = frames.push(&buffer[..count], shared.latch_stamp());
                     if batch.drop_began {
@@ -94,19 +116,23 @@ pub fn run(prefix: &Prefix, config: &SerialConfig, shared: &Shared) -> anyhow::R
                         shared.set_link(link_state::UP);
                         tracing::info!("link up: frames arriving");
                     }
-                }
-                Err(error) if error.kind() == std::io::ErrorKind::TimedOut => {}
-                Err(error) if error.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(error) => {
-                    tracing::error!("serial port lost: {error}; reopening");
-                    shared.set_link(link_state::LOST);
-                    shared.set_writer(None);
-                    sensors.publish(
-                        frames.link_sample(link_state::LOST),
-                        reckon_kit::monotonic_ns(),
-                    )?;
-                    break;
-                }
+                    // Edge-triggered: a full buffer may have left bytes behind, and no new
+                    // event would come for them.
+                    if count < buffer.len() || !port::more_ready(&port) {
+                        break None;
+                    }
+                },
+                Err(error) => Some(error.to_string()),
+            };
+            if let Some(error) = lost {
+                tracing::error!("serial port lost: {error}; reopening");
+                shared.set_link(link_state::LOST);
+                shared.set_writer(None);
+                sensors.publish(
+                    frames.link_sample(link_state::LOST),
+                    reckon_kit::monotonic_ns(),
+                )?;
+                break;
             }
             let now = reckon_kit::monotonic_ns();
             if link.check(now) == Some(LinkChange::Silent) {
