@@ -1,4 +1,7 @@
-//! A process's CPU time and resident memory from `/proc` (for `reckon top` and the benchmarks).
+//! A process's CPU time, resident memory and sleeps from `/proc` (for `reckon top`, the
+//! benchmarks and the tests that count wake-ups).
+
+use std::path::Path;
 
 /// CPU time of a process so far [s] (utime + stime, in 10 ms clock ticks).
 pub fn cpu_seconds(pid: u32) -> Option<f64> {
@@ -22,6 +25,29 @@ pub fn rss_kib(pid: u32) -> Option<u64> {
         .ok()
 }
 
+/// Voluntary context switches in one thread's `/proc/…/status` file (e.g.
+/// `/proc/thread-self/status`): how often that thread went to sleep and was woken.
+pub fn voluntary_switches_in(status: &Path) -> Option<u64> {
+    std::fs::read_to_string(status)
+        .ok()?
+        .lines()
+        .find_map(|line| line.strip_prefix("voluntary_ctxt_switches:"))?
+        .trim()
+        .parse()
+        .ok()
+}
+
+/// Voluntary context switches of every thread of `pid` so far.
+pub fn voluntary_switches(pid: u32) -> Option<u64> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
+    Some(
+        tasks
+            .flatten()
+            .filter_map(|task| voluntary_switches_in(&task.path().join("status")))
+            .sum(),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -30,5 +56,7 @@ mod tests {
         assert!(super::cpu_seconds(pid).is_some());
         assert!(super::rss_kib(pid).is_some_and(|kib| kib > 0));
         assert_eq!(super::cpu_seconds(u32::MAX), None);
+        assert!(super::voluntary_switches(pid).is_some());
+        assert_eq!(super::voluntary_switches(u32::MAX), None);
     }
 }

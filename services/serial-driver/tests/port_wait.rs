@@ -5,7 +5,7 @@
 use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
 use reckon_serial_driver::port::{self, PortEvent};
 use std::os::fd::OwnedFd;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 fn pty() -> (OwnedFd, PathBuf) {
@@ -19,11 +19,7 @@ fn pty() -> (OwnedFd, PathBuf) {
 
 /// Voluntary context switches of the calling thread: how often it slept.
 fn sleeps() -> u64 {
-    let status = std::fs::read_to_string("/proc/thread-self/status").expect("status");
-    status
-        .lines()
-        .find_map(|line| line.strip_prefix("voluntary_ctxt_switches:"))
-        .and_then(|value| value.trim().parse().ok())
+    reckon_kit::procfs::voluntary_switches_in(Path::new("/proc/thread-self/status"))
         .expect("voluntary_ctxt_switches")
 }
 

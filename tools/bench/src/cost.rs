@@ -7,7 +7,7 @@ use anyhow::Context;
 use reckon_ipc_types::{
     Create2Sensors, HeadingSetpoint, Pose, SimTruth, WheelSpeedCommand, registry, setpoint_mode,
 };
-use reckon_kit::procfs::{cpu_seconds, rss_kib};
+use reckon_kit::procfs::{cpu_seconds, rss_kib, voluntary_switches};
 use reckon_kit::{IpcNode, Prefix, TopicPublisher, monotonic_ns};
 use std::path::Path;
 use std::process::{Child, Command};
@@ -25,21 +25,6 @@ pub struct ProcessCost {
     /// Times per second one of its threads went to sleep and was woken again (voluntary
     /// context switches): what costs CPU in an event-driven process.
     pub wakeups_per_s: f64,
-}
-
-/// Voluntary context switches of every thread of `pid` so far.
-fn voluntary_switches(pid: u32) -> Option<u64> {
-    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
-    let mut total = 0;
-    for task in tasks.flatten() {
-        let status = std::fs::read_to_string(task.path().join("status")).unwrap_or_default();
-        total += status
-            .lines()
-            .find_map(|line| line.strip_prefix("voluntary_ctxt_switches:"))
-            .and_then(|count| count.trim().parse::<u64>().ok())
-            .unwrap_or(0);
-    }
-    Some(total)
 }
 
 /// The executable's name, "(standby)" added for a warm standby.
