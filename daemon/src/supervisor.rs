@@ -484,6 +484,10 @@ impl Supervisor {
             // Exits can race the signalfd; reaping on every wake costs little.
             self.reap();
             self.feed(Input::Timer);
+            // A tool that just connected (`reckon status`) gets the latest status and latch
+            // now, not at their next publication.
+            self.status.update_connections();
+            self.latch.update_connections();
             match reckon_kit::node::keep_running(result) {
                 Ok(true) => {}
                 Ok(false) => {
