@@ -124,8 +124,9 @@ pub fn safe_stop_state(node: &IpcNode) -> Option<(bool, String, u32)> {
         SubscriberOptions::LATEST,
     )
     .ok();
-    // A late subscriber gets the latch's history at the daemon's next publication of it, and
-    // the daemon publishes it every LATCH_PERIOD_NS: wait that long and a little more.
+    // A late subscriber gets the latch's history when the daemon next wakes (it updates the
+    // latch's connections then) or publishes it, which it does at least every
+    // LATCH_PERIOD_NS: wait that long and a little more.
     let deadline = monotonic_ns() + reckond::lifecycle::LATCH_PERIOD_NS + 200_000_000;
     let mut state = None;
     let mut driver = None;
